@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.controller import TL_D_HAT, TL_OMEGA_C, TL_X_C
+from autopilot.controller import MODE_TRAJECTORY, TL_D_HAT, TL_FLIGHT_PATH, TL_OMEGA_C, TL_X_C
 from autopilot.mavlink_util import clamp_int
 from mavlink_bridge.generated import ndido as mavlink
-from sitl_plant.sensors import S_GYRO, S_QUAT
+from sitl_plant.sensors import S_AIRSPEED, S_ALPHA, S_BETA, S_GYRO, S_QUAT
 
 CONTROL_PERIOD_US = 10_000
 
@@ -32,6 +32,7 @@ DEFAULT_INTERVALS_US = {
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 200_000,
     mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 100_000,
     mavlink.MAVLINK_MSG_ID_NDIDO_OBSERVER: 100_000,
+    mavlink.MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE: 100_000,
     mavlink.MAVLINK_MSG_ID_NDIDO_MANEUVER_STATUS: 500_000,  # 2 Hz, and on every state change
 }
 
@@ -106,6 +107,7 @@ class TelemetryBuilder:
             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
             mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self.servo_output_raw,
             mavlink.MAVLINK_MSG_ID_NDIDO_OBSERVER: self.ndido_observer,
+            mavlink.MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE: self.ndido_flight_state,
             mavlink.MAVLINK_MSG_ID_NDIDO_MANEUVER_STATUS: self.maneuver_status,
         }
 
@@ -250,6 +252,33 @@ class TelemetryBuilder:
             self.s.flight.law,
             self.s.commander.custom_mode,
             self.s.flight.saturation,
+        )
+
+    def ndido_flight_state(self) -> Any:
+        """The period's flow and flight-path angles as the controller saw them, its outer-loop target and its
+        actuator commands: one message per period holds a whole row of a maneuver's tracking record."""
+        s = self.s.state.sensors
+        tl = self.s.flight.telemetry
+        _, pitch, _ = self.s.state.euler()
+        flight = self.s.flight
+        target = flight.setpoint[:3] if flight.mode == MODE_TRAJECTORY else (math.nan, math.nan, math.nan)
+        return mavlink.MAVLink_ndido_flight_state_message(
+            self.s.state.time_usec,
+            s[S_ALPHA],
+            s[S_BETA],
+            tl[TL_FLIGHT_PATH + 2],
+            s[S_AIRSPEED],
+            tl[TL_FLIGHT_PATH],
+            tl[TL_FLIGHT_PATH + 1],
+            s[S_GYRO],
+            s[S_GYRO + 1],
+            s[S_GYRO + 2],
+            pitch,
+            float(target[0]),
+            float(target[1]),
+            float(target[2]),
+            list(map(float, flight.command[:6])),
+            float(flight.command[6]),
         )
 
     def maneuver_status(self) -> Any:

@@ -227,5 +227,24 @@
       <field type="float" name="alpha" units="rad">Measured angle of attack.</field>
       <field type="float" name="beta" units="rad">Measured sideslip.</field>
     </message>
+    <message id="53407" name="NDIDO_FLIGHT_STATE">
+      <description>The flow and flight-path angles the controller flew on this period (its measured values, from the sensor sample of time_usec), the outer loop's commands and the actuator commands it sent. Everything a GCS needs to compute a maneuver's tracking metrics comes in this one message per period.</description>
+      <field type="uint64_t" name="time_usec" units="us">Timestamp of the sensor sample the period flew on (simulation time, same base as HIL_SENSOR.time_usec).</field>
+      <field type="float" name="alpha" units="rad">Angle of attack.</field>
+      <field type="float" name="beta" units="rad">Sideslip.</field>
+      <field type="float" name="mu" units="rad">Wind-axis bank angle.</field>
+      <field type="float" name="airspeed" units="m/s">True airspeed V.</field>
+      <field type="float" name="gamma" units="rad">Flight-path angle.</field>
+      <field type="float" name="chi" units="rad">Course angle.</field>
+      <field type="float" name="p" units="rad/s">Body roll rate.</field>
+      <field type="float" name="q" units="rad/s">Body pitch rate.</field>
+      <field type="float" name="r" units="rad/s">Body yaw rate.</field>
+      <field type="float" name="pitch" units="rad">Pitch angle theta.</field>
+      <field type="float" name="airspeed_c" units="m/s">Commanded airspeed (NaN outside the trajectory mode).</field>
+      <field type="float" name="gamma_c" units="rad">Commanded flight-path angle (NaN outside the trajectory mode).</field>
+      <field type="float" name="chi_c" units="rad">Commanded course (NaN outside the trajectory mode).</field>
+      <field type="float[6]" name="surfaces" units="rad">Surface commands, in the vehicle's surface order.</field>
+      <field type="float" name="thrust" units="N">Thrust command.</field>
+    </message>
   </messages>
 </mavlink>

@@ -6455,6 +6455,7 @@ MAVLINK_MSG_ID_NDIDO_MANEUVER_UPLOAD_ACK = 53403
 MAVLINK_MSG_ID_NDIDO_MANEUVER_STATUS = 53404
 MAVLINK_MSG_ID_NDIDO_OBSERVER = 53405
 MAVLINK_MSG_ID_NDIDO_VANE_ANGLES = 53406
+MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE = 53407
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6980,6 +6981,63 @@ class MAVLink_ndido_vane_angles_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_ndido_vane_angles_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_ndido_flight_state_message(MAVLink_message):
+    """
+    The flow and flight-path angles the controller flew on this period
+    (its measured values, from the sensor sample of time_usec), the
+    outer loop's commands and the actuator commands it sent.
+    Everything a GCS needs to compute a maneuver's tracking metrics
+    comes in this one message per period.
+    """
+
+    id = MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE
+    msgname = "NDIDO_FLIGHT_STATE"
+    fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "airspeed_c", "gamma_c", "chi_c", "surfaces", "thrust"]
+    ordered_fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "airspeed_c", "gamma_c", "chi_c", "surfaces", "thrust"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "alpha": "rad", "beta": "rad", "mu": "rad", "airspeed": "m/s", "gamma": "rad", "chi": "rad", "p": "rad/s", "q": "rad/s", "r": "rad/s", "pitch": "rad", "airspeed_c": "m/s", "gamma_c": "rad", "chi_c": "rad", "surfaces": "rad", "thrust": "N"}
+    native_format = bytearray(b"<Qfffffffffffffff")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 6, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 6, 0]
+    crc_extra = 62
+    unpacker = struct.Struct("<Qfffffffffffff6ff")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, airspeed_c: float, gamma_c: float, chi_c: float, surfaces: Sequence[float], thrust: float):
+        MAVLink_message.__init__(self, MAVLink_ndido_flight_state_message.id, MAVLink_ndido_flight_state_message.msgname)
+        self._fieldnames = MAVLink_ndido_flight_state_message.fieldnames
+        self._instance_field = MAVLink_ndido_flight_state_message.instance_field
+        self._instance_offset = MAVLink_ndido_flight_state_message.instance_offset
+        self.time_usec = time_usec
+        self.alpha = alpha
+        self.beta = beta
+        self.mu = mu
+        self.airspeed = airspeed
+        self.gamma = gamma
+        self.chi = chi
+        self.p = p
+        self.q = q
+        self.r = r
+        self.pitch = pitch
+        self.airspeed_c = airspeed_c
+        self.gamma_c = gamma_c
+        self.chi_c = chi_c
+        self.surfaces = surfaces
+        self.thrust = thrust
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.alpha, self.beta, self.mu, self.airspeed, self.gamma, self.chi, self.p, self.q, self.r, self.pitch, self.airspeed_c, self.gamma_c, self.chi_c, self.surfaces[0], self.surfaces[1], self.surfaces[2], self.surfaces[3], self.surfaces[4], self.surfaces[5], self.thrust), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_ndido_flight_state_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -17062,6 +17120,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_NDIDO_MANEUVER_STATUS: MAVLink_ndido_maneuver_status_message,
     MAVLINK_MSG_ID_NDIDO_OBSERVER: MAVLink_ndido_observer_message,
     MAVLINK_MSG_ID_NDIDO_VANE_ANGLES: MAVLink_ndido_vane_angles_message,
+    MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE: MAVLink_ndido_flight_state_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17887,6 +17946,62 @@ class MAVLink(object):
 
         """
         self.send(self.ndido_vane_angles_encode(time_usec, alpha, beta), force_mavlink1=force_mavlink1)
+
+    def ndido_flight_state_encode(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, airspeed_c: float, gamma_c: float, chi_c: float, surfaces: Sequence[float], thrust: float) -> MAVLink_ndido_flight_state_message:
+        """
+        The flow and flight-path angles the controller flew on this period
+        (its measured values, from the sensor sample of time_usec),
+        the outer loop's commands and the actuator commands it sent.
+        Everything a GCS needs to compute a maneuver's tracking
+        metrics comes in this one message per period.
+
+        time_usec                 : Timestamp of the sensor sample the period flew on (simulation time, same base as HIL_SENSOR.time_usec). [us] (type:uint64_t)
+        alpha                     : Angle of attack. [rad] (type:float)
+        beta                      : Sideslip. [rad] (type:float)
+        mu                        : Wind-axis bank angle. [rad] (type:float)
+        airspeed                  : True airspeed V. [m/s] (type:float)
+        gamma                     : Flight-path angle. [rad] (type:float)
+        chi                       : Course angle. [rad] (type:float)
+        p                         : Body roll rate. [rad/s] (type:float)
+        q                         : Body pitch rate. [rad/s] (type:float)
+        r                         : Body yaw rate. [rad/s] (type:float)
+        pitch                     : Pitch angle theta. [rad] (type:float)
+        airspeed_c                : Commanded airspeed (NaN outside the trajectory mode). [m/s] (type:float)
+        gamma_c                   : Commanded flight-path angle (NaN outside the trajectory mode). [rad] (type:float)
+        chi_c                     : Commanded course (NaN outside the trajectory mode). [rad] (type:float)
+        surfaces                  : Surface commands, in the vehicle's surface order. [rad] (type:float)
+        thrust                    : Thrust command. [N] (type:float)
+
+        """
+        return MAVLink_ndido_flight_state_message(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, airspeed_c, gamma_c, chi_c, surfaces, thrust)
+
+    def ndido_flight_state_send(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, airspeed_c: float, gamma_c: float, chi_c: float, surfaces: Sequence[float], thrust: float, force_mavlink1: bool = False) -> None:
+        """
+        The flow and flight-path angles the controller flew on this period
+        (its measured values, from the sensor sample of time_usec),
+        the outer loop's commands and the actuator commands it sent.
+        Everything a GCS needs to compute a maneuver's tracking
+        metrics comes in this one message per period.
+
+        time_usec                 : Timestamp of the sensor sample the period flew on (simulation time, same base as HIL_SENSOR.time_usec). [us] (type:uint64_t)
+        alpha                     : Angle of attack. [rad] (type:float)
+        beta                      : Sideslip. [rad] (type:float)
+        mu                        : Wind-axis bank angle. [rad] (type:float)
+        airspeed                  : True airspeed V. [m/s] (type:float)
+        gamma                     : Flight-path angle. [rad] (type:float)
+        chi                       : Course angle. [rad] (type:float)
+        p                         : Body roll rate. [rad/s] (type:float)
+        q                         : Body pitch rate. [rad/s] (type:float)
+        r                         : Body yaw rate. [rad/s] (type:float)
+        pitch                     : Pitch angle theta. [rad] (type:float)
+        airspeed_c                : Commanded airspeed (NaN outside the trajectory mode). [m/s] (type:float)
+        gamma_c                   : Commanded flight-path angle (NaN outside the trajectory mode). [rad] (type:float)
+        chi_c                     : Commanded course (NaN outside the trajectory mode). [rad] (type:float)
+        surfaces                  : Surface commands, in the vehicle's surface order. [rad] (type:float)
+        thrust                    : Thrust command. [N] (type:float)
+
+        """
+        self.send(self.ndido_flight_state_encode(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, airspeed_c, gamma_c, chi_c, surfaces, thrust), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
