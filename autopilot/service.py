@@ -367,9 +367,9 @@ class AutopilotService:
         )
         self.last_compute_s = time.perf_counter() - t0
         self.periods += 1
-        self.sim_time_us += CONTROL_PERIOD_US
         self._last_tick_wall = time.monotonic()
-        self._stream_telemetry()
+        self._stream_telemetry()  # stamped with the period's start: the time of the sensor sample it flew on
+        self.sim_time_us += CONTROL_PERIOD_US
         return self.last_compute_s
 
     def _reinitialize(self, trim: Trim) -> None:

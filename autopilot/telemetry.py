@@ -245,7 +245,7 @@ class TelemetryBuilder:
     def ndido_observer(self) -> Any:
         tl = self.s.flight.telemetry
         return mavlink.MAVLink_ndido_observer_message(
-            self.s.state.time_usec,
+            self.s.sim_time_us,
             list(map(float, tl[TL_D_HAT : TL_D_HAT + 3])),
             list(map(float, tl[TL_OMEGA_C : TL_OMEGA_C + 3])),
             list(map(float, tl[TL_X_C : TL_X_C + 3])),
@@ -263,7 +263,7 @@ class TelemetryBuilder:
         flight = self.s.flight
         target = flight.setpoint[:3] if flight.mode == MODE_TRAJECTORY else (math.nan, math.nan, math.nan)
         return mavlink.MAVLink_ndido_flight_state_message(
-            self.s.state.time_usec,
+            self.s.sim_time_us,
             s[S_ALPHA],
             s[S_BETA],
             tl[TL_FLIGHT_PATH + 2],

@@ -213,7 +213,7 @@
     </message>
     <message id="53405" name="NDIDO_OBSERVER">
       <description>Controller internals for the ground station: the disturbance observer's estimate and the loop commands of the last control period.</description>
-      <field type="uint64_t" name="time_usec" units="us">Timestamp (simulation time of the plant's HIL_SENSOR this period answered).</field>
+      <field type="uint64_t" name="time_usec" units="us">The autopilot's control-period clock at the start of the period (the base of every telemetry time_boot_ms; monotonic across plant resets).</field>
       <field type="float[3]" name="d_hat" units="N.m">Observer estimate of the lumped disturbance moment (roll, pitch, yaw body axes); zero when the law has no observer.</field>
       <field type="float[3]" name="omega_c" units="rad/s">Commanded body rates p, q, r.</field>
       <field type="float[3]" name="x_c" units="rad">Commanded alpha, beta, mu.</field>
@@ -229,7 +229,7 @@
     </message>
     <message id="53407" name="NDIDO_FLIGHT_STATE">
       <description>The flow and flight-path angles the controller flew on this period (its measured values, from the sensor sample of time_usec), the outer loop's commands and the actuator commands it sent. Everything a GCS needs to compute a maneuver's tracking metrics comes in this one message per period.</description>
-      <field type="uint64_t" name="time_usec" units="us">Timestamp of the sensor sample the period flew on (simulation time, same base as HIL_SENSOR.time_usec).</field>
+      <field type="uint64_t" name="time_usec" units="us">The autopilot's control-period clock at the start of the period, when the sensor sample it flew on was taken (the base of every telemetry time_boot_ms; monotonic across plant resets).</field>
       <field type="float" name="alpha" units="rad">Angle of attack.</field>
       <field type="float" name="beta" units="rad">Sideslip.</field>
       <field type="float" name="mu" units="rad">Wind-axis bank angle.</field>

@@ -17891,7 +17891,7 @@ class MAVLink(object):
         observer's estimate and the loop commands of the last control
         period.
 
-        time_usec                 : Timestamp (simulation time of the plant's HIL_SENSOR this period answered). [us] (type:uint64_t)
+        time_usec                 : The autopilot's control-period clock at the start of the period (the base of every telemetry time_boot_ms; monotonic across plant resets). [us] (type:uint64_t)
         d_hat                     : Observer estimate of the lumped disturbance moment (roll, pitch, yaw body axes); zero when the law has no observer. [N.m] (type:float)
         omega_c                   : Commanded body rates p, q, r. [rad/s] (type:float)
         x_c                       : Commanded alpha, beta, mu. [rad] (type:float)
@@ -17908,7 +17908,7 @@ class MAVLink(object):
         observer's estimate and the loop commands of the last control
         period.
 
-        time_usec                 : Timestamp (simulation time of the plant's HIL_SENSOR this period answered). [us] (type:uint64_t)
+        time_usec                 : The autopilot's control-period clock at the start of the period (the base of every telemetry time_boot_ms; monotonic across plant resets). [us] (type:uint64_t)
         d_hat                     : Observer estimate of the lumped disturbance moment (roll, pitch, yaw body axes); zero when the law has no observer. [N.m] (type:float)
         omega_c                   : Commanded body rates p, q, r. [rad/s] (type:float)
         x_c                       : Commanded alpha, beta, mu. [rad] (type:float)
@@ -17955,7 +17955,7 @@ class MAVLink(object):
         Everything a GCS needs to compute a maneuver's tracking
         metrics comes in this one message per period.
 
-        time_usec                 : Timestamp of the sensor sample the period flew on (simulation time, same base as HIL_SENSOR.time_usec). [us] (type:uint64_t)
+        time_usec                 : The autopilot's control-period clock at the start of the period, when the sensor sample it flew on was taken (the base of every telemetry time_boot_ms; monotonic across plant resets). [us] (type:uint64_t)
         alpha                     : Angle of attack. [rad] (type:float)
         beta                      : Sideslip. [rad] (type:float)
         mu                        : Wind-axis bank angle. [rad] (type:float)
@@ -17983,7 +17983,7 @@ class MAVLink(object):
         Everything a GCS needs to compute a maneuver's tracking
         metrics comes in this one message per period.
 
-        time_usec                 : Timestamp of the sensor sample the period flew on (simulation time, same base as HIL_SENSOR.time_usec). [us] (type:uint64_t)
+        time_usec                 : The autopilot's control-period clock at the start of the period, when the sensor sample it flew on was taken (the base of every telemetry time_boot_ms; monotonic across plant resets). [us] (type:uint64_t)
         alpha                     : Angle of attack. [rad] (type:float)
         beta                      : Sideslip. [rad] (type:float)
         mu                        : Wind-axis bank angle. [rad] (type:float)
