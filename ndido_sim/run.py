@@ -12,7 +12,27 @@ import numpy as np
 from autopilot.controller import CONTROL_PERIOD_S, N_CSTATE, N_TELEMETRY, initial_state
 from autopilot.onboard_model import flight_path_angles
 from autopilot.parameters import ParameterSet, law_code
-from autopilot.scenario import CHANNELS, Scenario
+from autopilot.scenario import Scenario
+from autopilot.tracking_metrics import (  # noqa: F401  (the truth columns, re-exported for ndido-sim's users)
+    CHANNEL_COLUMNS,
+    N_TRUTH,
+    SETTLING_WINDOW_S,
+    T_ALPHA,
+    T_ALTITUDE,
+    T_BETA,
+    T_CHI,
+    T_GAMMA,
+    T_MU,
+    T_P,
+    T_PHI,
+    T_PSI,
+    T_Q,
+    T_R,
+    T_SPEED,
+    T_THETA,
+    T_TIME,
+    tracking_metrics,
+)
 from ndido_sim.closed_loop import (
     DIVERGENCE_REASONS,
     LIM_RATE,
@@ -29,17 +49,6 @@ from sitl_plant.sensors import N_BIAS, N_NOISE, N_SENSORS, SensorSpec, draw_sens
 from sitl_plant.trim import Trim, derivative, trim_condition
 
 RATE_BOUND_RAD_S = math.radians(720.0)  # divergence: any body rate above 720 deg/s
-SETTLING_WINDOW_S = (9.0, 15.0)  # Table 3's settling-phase window
-
-# Truth channels (per logged period).
-T_TIME, T_SPEED, T_ALPHA, T_BETA, T_MU, T_GAMMA, T_CHI, T_P, T_Q, T_R, T_PHI, T_THETA, T_PSI, T_ALTITUDE = range(14)
-N_TRUTH = 14
-# The truth column of each commanded channel, per mode (in the order of scenario.CHANNELS).
-CHANNEL_COLUMNS = {
-    "rates": (T_P, T_Q, T_R),
-    "aero-angles": (T_ALPHA, T_BETA, T_MU),
-    "trajectory": (T_SPEED, T_GAMMA, T_CHI),
-}
 
 
 @dataclass
@@ -230,37 +239,13 @@ def run_scenario(scenario: Scenario, law: str = "ndi-do", **options) -> RunResul
     return prepare_flight(scenario, law, **options).fly()
 
 
-def _rmse(error: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(error**2))) if error.size else math.nan
-
-
 def metrics(result: RunResult) -> dict[str, float]:
     """Tracking metrics in deg, deg/s (or m/s), as `ndido-sim run --json` reports them."""
-    truth = result.truth[1:]  # the state at the end of each period, against that period's command
-    sp = result.setpoints
-    out: dict[str, float] = {}
-    mode = result.scenario.mode
-    for c, ((name, degrees), column) in enumerate(zip(CHANNELS[mode], CHANNEL_COLUMNS[mode], strict=True)):
-        error = truth[:, column] - sp[:, c]
-        if column in (T_MU, T_CHI):
-            error = (error + math.pi) % (2 * math.pi) - math.pi
-        key = "rmse_" + name
-        out[key] = math.degrees(_rmse(error)) if degrees else _rmse(error)
-    full = result.truth
-    out["peak_p_deg_s"] = math.degrees(float(np.max(np.abs(full[:, T_P]))))
-    out["peak_q_deg_s"] = math.degrees(float(np.max(np.abs(full[:, T_Q]))))
-    out["max_alpha_deg"] = math.degrees(float(np.max(full[:, T_ALPHA])))
-    # Lateral departure: the rates mode does not command beta, so a run can tumble sideways
-    # without tripping the divergence checks; this shows it.
-    out["max_abs_beta_deg"] = math.degrees(float(np.max(np.abs(full[:, T_BETA]))))
-    out["final_alpha_deg"] = math.degrees(float(full[-1, T_ALPHA]))
-    out["final_pitch_deg"] = math.degrees(float(full[-1, T_THETA]))
-    t = full[:, T_TIME]
-    window = (t >= SETTLING_WINDOW_S[0]) & (t <= SETTLING_WINDOW_S[1])
-    out["settling_rmse_alpha_deg"] = (
-        math.degrees(_rmse(full[window, T_ALPHA] - full[-1, T_ALPHA])) if window.any() else math.nan
+    return tracking_metrics(
+        result.scenario.mode,
+        result.truth,
+        result.setpoints,
+        result.commands[:, :6],
+        result.surface_limits,
+        result.trim.vehicle.surface_names,
     )
-    saturated = np.abs(result.commands[:, :6]) >= result.surface_limits - 1e-9
-    for j, name in enumerate(result.trim.vehicle.surface_names):
-        out[f"saturation_{name}"] = float(np.mean(saturated[:, j])) if saturated.size else 0.0
-    return out
