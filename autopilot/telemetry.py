@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.controller import MODE_TRAJECTORY, TL_D_HAT, TL_FLIGHT_PATH, TL_OMEGA_C, TL_X_C
+from autopilot.controller import TL_D_HAT, TL_FLIGHT_PATH, TL_OMEGA_C, TL_X_C
 from autopilot.mavlink_util import clamp_int
 from mavlink_bridge.generated import ndido as mavlink
 from sitl_plant.sensors import S_AIRSPEED, S_ALPHA, S_BETA, S_GYRO, S_QUAT
@@ -255,13 +255,12 @@ class TelemetryBuilder:
         )
 
     def ndido_flight_state(self) -> Any:
-        """The period's flow and flight-path angles as the controller saw them, its outer-loop target and its
+        """The period's flow and flight-path angles as the controller saw them, its setpoint and its
         actuator commands: one message per period holds a whole row of a maneuver's tracking record."""
         s = self.s.state.sensors
         tl = self.s.flight.telemetry
         _, pitch, _ = self.s.state.euler()
         flight = self.s.flight
-        target = flight.setpoint[:3] if flight.mode == MODE_TRAJECTORY else (math.nan, math.nan, math.nan)
         return mavlink.MAVLink_ndido_flight_state_message(
             self.s.sim_time_us,
             s[S_ALPHA],
@@ -274,9 +273,8 @@ class TelemetryBuilder:
             s[S_GYRO + 1],
             s[S_GYRO + 2],
             pitch,
-            float(target[0]),
-            float(target[1]),
-            float(target[2]),
+            flight.mode,  # NDIDO_SETPOINT_KIND numbers the controller's MODE_* (a test checks it)
+            list(map(float, flight.setpoint[:3])),
             list(map(float, flight.command[:6])),
             float(flight.command[6]),
         )

@@ -122,6 +122,16 @@ def test_law_enum_matches_the_autopilot_numbering() -> None:
     )
 
 
+def test_setpoint_kind_enum_matches_the_controller_modes() -> None:
+    from autopilot import controller
+
+    assert (controller.MODE_RATES, controller.MODE_AERO_ANGLES, controller.MODE_TRAJECTORY) == (
+        mavlink.NDIDO_SETPOINT_KIND_RATES,
+        mavlink.NDIDO_SETPOINT_KIND_AERO_ANGLES,
+        mavlink.NDIDO_SETPOINT_KIND_TRAJECTORY,
+    )
+
+
 def test_shipped_module_is_up_to_date_with_the_xml() -> None:
     fresh = generate.generate_source()
     shipped = generate.GENERATED_PY.read_text(encoding="utf-8")
@@ -197,7 +207,7 @@ def test_every_project_message_round_trips() -> None:
         mavlink.MAVLink_ndido_vane_angles_message(123456789, 0.3, -0.02),
         mavlink.MAVLink_ndido_flight_state_message(
             123456789, 0.3, -0.02, 0.1, 200.0, 0.05, 1.2, 0.1, 0.7, -0.2, 0.4,
-            math.nan, math.nan, math.nan, [0.1, -0.1, 0.2, -0.2, 0.0, 0.05], 37000.0,
+            mavlink.NDIDO_SETPOINT_KIND_TRAJECTORY, [200.0, 0.1, -0.5], [0.1, -0.1, 0.2, -0.2, 0.0, 0.05], 37000.0,
         ),  # fmt: skip
     ]
     assert {m.id for m in messages} == set(_own_definitions()[0])

@@ -27,6 +27,18 @@
         <description>Incremental NDI (the paper's Section 6 baseline).</description>
       </entry>
     </enum>
+    <enum name="NDIDO_SETPOINT_KIND">
+      <description>The controller's command mode: which loop the setpoint enters (same numbering as autopilot.controller MODE_*).</description>
+      <entry value="0" name="NDIDO_SETPOINT_KIND_RATES">
+        <description>Body rates p, q, r: the inner loop only.</description>
+      </entry>
+      <entry value="1" name="NDIDO_SETPOINT_KIND_AERO_ANGLES">
+        <description>alpha, beta, mu: middle and inner loops (HOLD flies this).</description>
+      </entry>
+      <entry value="2" name="NDIDO_SETPOINT_KIND_TRAJECTORY">
+        <description>V, gamma, chi: all three loops.</description>
+      </entry>
+    </enum>
     <enum name="NDIDO_CUSTOM_MODE">
       <description>HEARTBEAT.custom_mode / SET_MODE custom_mode of the ndido autopilot (with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED). HOLD is 0 so that an all-zero custom mode is the safe one.</description>
       <entry value="0" name="NDIDO_CUSTOM_MODE_HOLD">
@@ -228,7 +240,7 @@
       <field type="float" name="beta" units="rad">Measured sideslip.</field>
     </message>
     <message id="53407" name="NDIDO_FLIGHT_STATE">
-      <description>The flow and flight-path angles the controller flew on this period (its measured values, from the sensor sample of time_usec), the outer loop's commands and the actuator commands it sent. Everything a GCS needs to compute a maneuver's tracking metrics comes in this one message per period.</description>
+      <description>The flow and flight-path angles the controller flew on this period (its measured values, from the sensor sample of time_usec), its setpoint and the actuator commands it sent. Everything a GCS needs to compute a maneuver's tracking metrics comes in this one message per period.</description>
       <field type="uint64_t" name="time_usec" units="us">The autopilot's control-period clock at the start of the period, when the sensor sample it flew on was taken (the base of every telemetry time_boot_ms; monotonic across plant resets).</field>
       <field type="float" name="alpha" units="rad">Angle of attack.</field>
       <field type="float" name="beta" units="rad">Sideslip.</field>
@@ -240,9 +252,8 @@
       <field type="float" name="q" units="rad/s">Body pitch rate.</field>
       <field type="float" name="r" units="rad/s">Body yaw rate.</field>
       <field type="float" name="pitch" units="rad">Pitch angle theta.</field>
-      <field type="float" name="airspeed_c" units="m/s">Commanded airspeed (NaN outside the trajectory mode).</field>
-      <field type="float" name="gamma_c" units="rad">Commanded flight-path angle (NaN outside the trajectory mode).</field>
-      <field type="float" name="chi_c" units="rad">Commanded course (NaN outside the trajectory mode).</field>
+      <field type="uint8_t" name="setpoint_kind" enum="NDIDO_SETPOINT_KIND">What setpoint holds: the controller's command mode this period.</field>
+      <field type="float[3]" name="setpoint">The period's setpoint: body rates p q r (rad/s), or alpha beta mu (rad), or V (m/s) gamma chi (rad), by setpoint_kind.</field>
       <field type="float[6]" name="surfaces" units="rad">Surface commands, in the vehicle's surface order.</field>
       <field type="float" name="thrust" units="N">Thrust command.</field>
     </message>

@@ -373,6 +373,18 @@ enums["NDIDO_LAW"][2] = EnumEntry("NDIDO_LAW_INDI", """Incremental NDI (the pape
 NDIDO_LAW_ENUM_END = 3
 enums["NDIDO_LAW"][3] = EnumEntry("NDIDO_LAW_ENUM_END", """""")
 
+# NDIDO_SETPOINT_KIND
+enums["NDIDO_SETPOINT_KIND"] = Enum()
+enums["NDIDO_SETPOINT_KIND"].bitmask = False
+NDIDO_SETPOINT_KIND_RATES = 0
+enums["NDIDO_SETPOINT_KIND"][0] = EnumEntry("NDIDO_SETPOINT_KIND_RATES", """Body rates p, q, r: the inner loop only.""")
+NDIDO_SETPOINT_KIND_AERO_ANGLES = 1
+enums["NDIDO_SETPOINT_KIND"][1] = EnumEntry("NDIDO_SETPOINT_KIND_AERO_ANGLES", """alpha, beta, mu: middle and inner loops (HOLD flies this).""")
+NDIDO_SETPOINT_KIND_TRAJECTORY = 2
+enums["NDIDO_SETPOINT_KIND"][2] = EnumEntry("NDIDO_SETPOINT_KIND_TRAJECTORY", """V, gamma, chi: all three loops.""")
+NDIDO_SETPOINT_KIND_ENUM_END = 3
+enums["NDIDO_SETPOINT_KIND"][3] = EnumEntry("NDIDO_SETPOINT_KIND_ENUM_END", """""")
+
 # NDIDO_CUSTOM_MODE
 enums["NDIDO_CUSTOM_MODE"] = Enum()
 enums["NDIDO_CUSTOM_MODE"].bitmask = False
@@ -6986,30 +6998,30 @@ setattr(MAVLink_ndido_vane_angles_message, "name", mavlink_msg_deprecated_name_p
 class MAVLink_ndido_flight_state_message(MAVLink_message):
     """
     The flow and flight-path angles the controller flew on this period
-    (its measured values, from the sensor sample of time_usec), the
-    outer loop's commands and the actuator commands it sent.
-    Everything a GCS needs to compute a maneuver's tracking metrics
-    comes in this one message per period.
+    (its measured values, from the sensor sample of time_usec), its
+    setpoint and the actuator commands it sent. Everything a GCS needs
+    to compute a maneuver's tracking metrics comes in this one message
+    per period.
     """
 
     id = MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE
     msgname = "NDIDO_FLIGHT_STATE"
-    fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "airspeed_c", "gamma_c", "chi_c", "surfaces", "thrust"]
-    ordered_fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "airspeed_c", "gamma_c", "chi_c", "surfaces", "thrust"]
-    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float"]
+    fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "setpoint_kind", "setpoint", "surfaces", "thrust"]
+    ordered_fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "setpoint", "surfaces", "thrust", "setpoint_kind"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "uint8_t", "float", "float", "float"]
     fielddisplays_by_name: Dict[str, str] = {}
-    fieldenums_by_name: Dict[str, str] = {}
-    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "alpha": "rad", "beta": "rad", "mu": "rad", "airspeed": "m/s", "gamma": "rad", "chi": "rad", "p": "rad/s", "q": "rad/s", "r": "rad/s", "pitch": "rad", "airspeed_c": "m/s", "gamma_c": "rad", "chi_c": "rad", "surfaces": "rad", "thrust": "N"}
-    native_format = bytearray(b"<Qfffffffffffffff")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
-    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 6, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 6, 0]
-    crc_extra = 62
-    unpacker = struct.Struct("<Qfffffffffffff6ff")
+    fieldenums_by_name: Dict[str, str] = {"setpoint_kind": "NDIDO_SETPOINT_KIND"}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "alpha": "rad", "beta": "rad", "mu": "rad", "airspeed": "m/s", "gamma": "rad", "chi": "rad", "p": "rad/s", "q": "rad/s", "r": "rad/s", "pitch": "rad", "surfaces": "rad", "thrust": "N"}
+    native_format = bytearray(b"<QfffffffffffffB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 14, 11, 12, 13]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 3, 6, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 3, 6, 0, 0]
+    crc_extra = 179
+    unpacker = struct.Struct("<Qffffffffff3f6ffB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, airspeed_c: float, gamma_c: float, chi_c: float, surfaces: Sequence[float], thrust: float):
+    def __init__(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, setpoint_kind: int, setpoint: Sequence[float], surfaces: Sequence[float], thrust: float):
         MAVLink_message.__init__(self, MAVLink_ndido_flight_state_message.id, MAVLink_ndido_flight_state_message.msgname)
         self._fieldnames = MAVLink_ndido_flight_state_message.fieldnames
         self._instance_field = MAVLink_ndido_flight_state_message.instance_field
@@ -7025,14 +7037,13 @@ class MAVLink_ndido_flight_state_message(MAVLink_message):
         self.q = q
         self.r = r
         self.pitch = pitch
-        self.airspeed_c = airspeed_c
-        self.gamma_c = gamma_c
-        self.chi_c = chi_c
+        self.setpoint_kind = setpoint_kind
+        self.setpoint = setpoint
         self.surfaces = surfaces
         self.thrust = thrust
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.alpha, self.beta, self.mu, self.airspeed, self.gamma, self.chi, self.p, self.q, self.r, self.pitch, self.airspeed_c, self.gamma_c, self.chi_c, self.surfaces[0], self.surfaces[1], self.surfaces[2], self.surfaces[3], self.surfaces[4], self.surfaces[5], self.thrust), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.alpha, self.beta, self.mu, self.airspeed, self.gamma, self.chi, self.p, self.q, self.r, self.pitch, self.setpoint[0], self.setpoint[1], self.setpoint[2], self.surfaces[0], self.surfaces[1], self.surfaces[2], self.surfaces[3], self.surfaces[4], self.surfaces[5], self.thrust, self.setpoint_kind), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17947,13 +17958,13 @@ class MAVLink(object):
         """
         self.send(self.ndido_vane_angles_encode(time_usec, alpha, beta), force_mavlink1=force_mavlink1)
 
-    def ndido_flight_state_encode(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, airspeed_c: float, gamma_c: float, chi_c: float, surfaces: Sequence[float], thrust: float) -> MAVLink_ndido_flight_state_message:
+    def ndido_flight_state_encode(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, setpoint_kind: int, setpoint: Sequence[float], surfaces: Sequence[float], thrust: float) -> MAVLink_ndido_flight_state_message:
         """
         The flow and flight-path angles the controller flew on this period
         (its measured values, from the sensor sample of time_usec),
-        the outer loop's commands and the actuator commands it sent.
-        Everything a GCS needs to compute a maneuver's tracking
-        metrics comes in this one message per period.
+        its setpoint and the actuator commands it sent. Everything a
+        GCS needs to compute a maneuver's tracking metrics comes in
+        this one message per period.
 
         time_usec                 : The autopilot's control-period clock at the start of the period, when the sensor sample it flew on was taken (the base of every telemetry time_boot_ms; monotonic across plant resets). [us] (type:uint64_t)
         alpha                     : Angle of attack. [rad] (type:float)
@@ -17966,22 +17977,21 @@ class MAVLink(object):
         q                         : Body pitch rate. [rad/s] (type:float)
         r                         : Body yaw rate. [rad/s] (type:float)
         pitch                     : Pitch angle theta. [rad] (type:float)
-        airspeed_c                : Commanded airspeed (NaN outside the trajectory mode). [m/s] (type:float)
-        gamma_c                   : Commanded flight-path angle (NaN outside the trajectory mode). [rad] (type:float)
-        chi_c                     : Commanded course (NaN outside the trajectory mode). [rad] (type:float)
+        setpoint_kind             : What setpoint holds: the controller's command mode this period. (type:uint8_t, values:NDIDO_SETPOINT_KIND)
+        setpoint                  : The period's setpoint: body rates p q r (rad/s), or alpha beta mu (rad), or V (m/s) gamma chi (rad), by setpoint_kind. (type:float)
         surfaces                  : Surface commands, in the vehicle's surface order. [rad] (type:float)
         thrust                    : Thrust command. [N] (type:float)
 
         """
-        return MAVLink_ndido_flight_state_message(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, airspeed_c, gamma_c, chi_c, surfaces, thrust)
+        return MAVLink_ndido_flight_state_message(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, setpoint_kind, setpoint, surfaces, thrust)
 
-    def ndido_flight_state_send(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, airspeed_c: float, gamma_c: float, chi_c: float, surfaces: Sequence[float], thrust: float, force_mavlink1: bool = False) -> None:
+    def ndido_flight_state_send(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, setpoint_kind: int, setpoint: Sequence[float], surfaces: Sequence[float], thrust: float, force_mavlink1: bool = False) -> None:
         """
         The flow and flight-path angles the controller flew on this period
         (its measured values, from the sensor sample of time_usec),
-        the outer loop's commands and the actuator commands it sent.
-        Everything a GCS needs to compute a maneuver's tracking
-        metrics comes in this one message per period.
+        its setpoint and the actuator commands it sent. Everything a
+        GCS needs to compute a maneuver's tracking metrics comes in
+        this one message per period.
 
         time_usec                 : The autopilot's control-period clock at the start of the period, when the sensor sample it flew on was taken (the base of every telemetry time_boot_ms; monotonic across plant resets). [us] (type:uint64_t)
         alpha                     : Angle of attack. [rad] (type:float)
@@ -17994,14 +18004,13 @@ class MAVLink(object):
         q                         : Body pitch rate. [rad/s] (type:float)
         r                         : Body yaw rate. [rad/s] (type:float)
         pitch                     : Pitch angle theta. [rad] (type:float)
-        airspeed_c                : Commanded airspeed (NaN outside the trajectory mode). [m/s] (type:float)
-        gamma_c                   : Commanded flight-path angle (NaN outside the trajectory mode). [rad] (type:float)
-        chi_c                     : Commanded course (NaN outside the trajectory mode). [rad] (type:float)
+        setpoint_kind             : What setpoint holds: the controller's command mode this period. (type:uint8_t, values:NDIDO_SETPOINT_KIND)
+        setpoint                  : The period's setpoint: body rates p q r (rad/s), or alpha beta mu (rad), or V (m/s) gamma chi (rad), by setpoint_kind. (type:float)
         surfaces                  : Surface commands, in the vehicle's surface order. [rad] (type:float)
         thrust                    : Thrust command. [N] (type:float)
 
         """
-        self.send(self.ndido_flight_state_encode(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, airspeed_c, gamma_c, chi_c, surfaces, thrust), force_mavlink1=force_mavlink1)
+        self.send(self.ndido_flight_state_encode(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, setpoint_kind, setpoint, surfaces, thrust), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
