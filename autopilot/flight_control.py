@@ -55,6 +55,9 @@ class FlightControl:
         self.telemetry = np.zeros(N_TELEMETRY)
         self.mode = MODE_AERO_ANGLES
         self.setpoint = np.zeros(N_SETPOINT)
+        # What the last step flew: a mode change right after it (a maneuver's end) must not rewrite its telemetry.
+        self.flown_mode = MODE_AERO_ANGLES
+        self.flown_setpoint = np.zeros(N_SETPOINT)
         self.initialized = False
         self.saturation = 0  # NDIDO_SATURATION_FLAGS of the last step
         self.limits = self.P[vp.P_SURF_LIMIT : vp.P_SURF_LIMIT + 6].copy()
@@ -155,6 +158,8 @@ class FlightControl:
             self.telemetry,
         )
         self.saturation = self._saturation_flags(held)
+        self.flown_mode = self.mode
+        self.flown_setpoint[:] = self.setpoint
         return self.command
 
     def _saturation_flags(self, integrator_held: bool) -> int:

@@ -242,16 +242,25 @@ def shipped_scenarios() -> tuple[str, ...]:
     return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml")))
 
 
-def load_scenario(name_or_path: str) -> Scenario:
-    """A shipped scenario by name, or a user's file by path."""
+def scenario_text(name_or_path: str) -> tuple[str, str]:
+    """(the file's text, its source label) of a shipped scenario by name, or of a user's file by path."""
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
             raise ScenarioError(f"scenario file '{name_or_path}' does not exist")
-        return parse_scenario(path.read_text(), source=str(path))
+        try:
+            return path.read_text(), str(path)
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"scenario file '{name_or_path}' cannot be read: {exc}") from exc
     if name_or_path not in shipped_scenarios():
         raise ScenarioError(
             f"unknown scenario '{name_or_path}'; choose one of: {', '.join(shipped_scenarios())}, or a .toml path"
         )
     text = resources.files("autopilot").joinpath("scenarios", f"{name_or_path}.toml").read_text()
-    return parse_scenario(text, source=f"{name_or_path}.toml")
+    return text, f"{name_or_path}.toml"
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A shipped scenario by name, or a user's file by path."""
+    text, source = scenario_text(name_or_path)
+    return parse_scenario(text, source=source)

@@ -273,8 +273,8 @@ class TelemetryBuilder:
             s[S_GYRO + 1],
             s[S_GYRO + 2],
             pitch,
-            flight.mode,  # NDIDO_SETPOINT_KIND numbers the controller's MODE_* (a test checks it)
-            list(map(float, flight.setpoint[:3])),
+            flight.flown_mode,  # NDIDO_SETPOINT_KIND numbers the controller's MODE_* (a test checks it)
+            list(map(float, flight.flown_setpoint[:3])),
             list(map(float, flight.command[:6])),
             float(flight.command[6]),
         )

@@ -90,3 +90,11 @@ def tracking_metrics(
     for j, name in enumerate(surface_names):
         out[f"saturation_{name}"] = float(np.mean(saturated[:, j])) if saturated.size else 0.0
     return out
+
+
+def format_metrics(metrics: dict[str, float]) -> list[str]:
+    """Indented lines of a metrics dict for a terminal: the tracking figures, then the saturated fractions."""
+    lines = [f"  {k:<34s}{v:12.4f}" for k, v in metrics.items() if not k.startswith("saturation_")]
+    lines.append("  saturated fraction of time:")
+    lines += [f"    {k[11:]:<32s}{v:12.3f}" for k, v in metrics.items() if k.startswith("saturation_")]
+    return lines

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from autopilot.parameters import LAW_NAMES, ParameterError
 from autopilot.scenario import ScenarioError, load_scenario, shipped_scenarios
+from autopilot.tracking_metrics import format_metrics
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, VehicleError, load_vehicle
 from sitl_plant.cli_arguments import finite_number
 from sitl_plant.linearize import Linearisation, linearise
@@ -212,10 +213,7 @@ def format_run(report: dict) -> str:
         f"{report['scenario']} under {report['law']} ({report['vehicle']}{', rig' if report['rig'] else ''}): "
         f"{status} after {report['sim_time_s']:.2f} s, {report['real_time_factor']:.0f}x real time",
     ]
-    lines += [f"  {k:<34s}{v:12.4f}" for k, v in report["metrics"].items() if not k.startswith("saturation_")]
-    lines.append("  saturated fraction of time:")
-    lines += [f"    {k[11:]:<32s}{v:12.3f}" for k, v in report["metrics"].items() if k.startswith("saturation_")]
-    return "\n".join(lines)
+    return "\n".join(lines + format_metrics(report["metrics"]))
 
 
 def _scenario_for(args: argparse.Namespace):

@@ -1,0 +1,185 @@
+"""``ndido-gcs maneuver``: upload a scenario, start it onboard, follow it, and score it from the telemetry.
+
+1. The tracking streams go to the control rate, 100 Hz of *simulation* time (the vehicle counts
+   intervals on its period clock), so the record is complete whatever the lockstep speed.
+2. The scenario file is uploaded in NDIDO_MANEUVER_UPLOAD chunks, each acknowledged; the vehicle
+   refuses one it cannot fly (another airframe, the rig, outside the envelope) and says why.
+3. MAV_CMD_NDIDO_MANEUVER_START resets the plant to the scenario's initial condition and starts the
+   timed segments onboard (IN_PROGRESS until the plant has reset).
+4. The GCS follows NDIDO_MANEUVER_STATUS to its end, with a progress bar of maneuver time, while the
+   flight record fills from NDIDO_FLIGHT_STATE.
+5. The streams go back to their defaults, also after Ctrl-C or a lost link.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import random
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from tqdm import tqdm
+
+from autopilot.scenario import Scenario
+from gcs.flight_record import CONTROL_PERIOD_US, FlightRecord
+from gcs.vehicle_link import (
+    VEHICLE_COMPONENT,
+    VEHICLE_SYSTEM,
+    CommandRefusedError,
+    VehicleLink,
+    VehicleUnreachableError,
+)
+from mavlink_bridge.generated import ndido as mavlink
+
+CHUNK_BYTES = 200
+CHUNK_TIMEOUT_S = 1.0
+CHUNK_ATTEMPTS = 5
+LINK_LOST_S = 5.0  # no vehicle HEARTBEAT for this long during a maneuver: the link is lost
+TAIL_S = 0.5  # wall time to keep listening after the end, for the last periods' samples
+TRACKING_STREAMS = (
+    mavlink.MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE,
+    mavlink.MAVLINK_MSG_ID_NDIDO_OBSERVER,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+)
+LAW_LABELS = {mavlink.NDIDO_LAW_NDI: "ndi", mavlink.NDIDO_LAW_NDI_DO: "ndi-do", mavlink.NDIDO_LAW_INDI: "indi"}
+
+
+@dataclass
+class ManeuverOutcome:
+    record: FlightRecord
+    law: str
+    wall_time_s: float
+    reason: str | None  # why it did not complete (a vehicle's STATUSTEXT), None when it did
+
+    @property
+    def completed(self) -> bool:
+        return self.record.state == mavlink.NDIDO_MANEUVER_STATE_COMPLETED
+
+    def report(self) -> dict[str, Any]:
+        """The document of ``ndido-sim run --json`` (same keys), plus what the ground station adds."""
+        scenario = self.record.scenario
+        sim_time = self.record.time_in_maneuver_s
+        return {
+            "scenario": scenario.name,
+            "law": self.law,
+            "vehicle": scenario.vehicle,
+            "rig": scenario.rig,
+            "diverged": self.record.state == mavlink.NDIDO_MANEUVER_STATE_FAILED,
+            "divergence_reason": None if self.completed else self.reason,
+            "sim_time_s": sim_time,
+            "wall_time_s": self.wall_time_s,
+            "real_time_factor": sim_time / self.wall_time_s if self.wall_time_s > 0 else None,
+            "metrics": self.record.metrics(),
+            "maneuver_state": self.record.state_name,
+            "telemetry_coverage": self.record.coverage(),
+        }
+
+
+def upload(vehicle: VehicleLink, text: bytes, upload_id: int, name: str) -> None:
+    """Send the file in acknowledged chunks; CommandRefusedError with the vehicle's reason if it is refused."""
+    chunks = [text[i : i + CHUNK_BYTES] for i in range(0, len(text), CHUNK_BYTES)] or [b""]
+    crc = zlib.crc32(text)
+    since = time.monotonic()
+    for seq, chunk in enumerate(chunks):
+        msg = mavlink.MAVLink_ndido_maneuver_upload_message(
+            VEHICLE_SYSTEM,
+            VEHICLE_COMPONENT,
+            upload_id,
+            seq,
+            len(chunks),
+            crc,
+            name.encode("ascii", "replace")[:16],
+            len(chunk),
+            list(chunk.ljust(CHUNK_BYTES, b"\0")),
+        )
+        ack = None
+        for _ in range(CHUNK_ATTEMPTS):
+            vehicle.send(msg)
+            ack = vehicle.wait_for(lambda m, seq=seq: _is_upload_ack(m, upload_id, seq), CHUNK_TIMEOUT_S)
+            if ack is not None:
+                break
+        if ack is None:
+            raise VehicleUnreachableError(f"upload: no acknowledgement of chunk {seq + 1}/{len(chunks)}")
+        if ack.result not in (mavlink.NDIDO_UPLOAD_RESULT_CHUNK_OK, mavlink.NDIDO_UPLOAD_RESULT_COMPLETE):
+            vehicle.pump(0.05)
+            reasons = vehicle.warnings_since(since)
+            raise CommandRefusedError(reasons[-1] if reasons else f"upload refused (result {ack.result})")
+
+
+def _is_upload_ack(msg: Any, upload_id: int, seq: int) -> bool:
+    return msg.get_type() == "NDIDO_MANEUVER_UPLOAD_ACK" and msg.upload_id == upload_id and msg.seq == seq
+
+
+def set_streams(vehicle: VehicleLink, interval_us: int) -> None:
+    for msg_id in TRACKING_STREAMS:
+        vehicle.set_message_interval(msg_id, interval_us)
+
+
+def active_law(vehicle: VehicleLink) -> str:
+    msg = vehicle.wait_for(lambda m: m.get_type() == "NDIDO_OBSERVER", 2.0)
+    return LAW_LABELS.get(msg.law, str(msg.law)) if msg is not None else "unknown"
+
+
+def fly(
+    vehicle: VehicleLink,
+    scenario: Scenario,
+    text: str,
+    on_finish: Callable[[], None] | None = None,
+    progress: bool = True,
+) -> ManeuverOutcome:
+    """Upload, start and follow one maneuver; the streams are restored to their defaults on every exit."""
+    upload_id = random.randint(1, 65535)
+    record = FlightRecord(scenario, upload_id)
+    vehicle.listeners.append(record.take)
+    set_streams(vehicle, CONTROL_PERIOD_US)
+    try:
+        upload(vehicle, text.encode(), upload_id, scenario.name)
+        law = active_law(vehicle)
+        started = time.monotonic()
+        vehicle.command(mavlink.MAV_CMD_NDIDO_MANEUVER_START, upload_id)
+        _follow(vehicle, record, progress)
+        wall = time.monotonic() - started
+        vehicle.wait_for(lambda m: False, TAIL_S)
+        reason = None if record.state == mavlink.NDIDO_MANEUVER_STATE_COMPLETED else _last_warning(vehicle, started)
+        return ManeuverOutcome(record, law, wall, reason)
+    finally:
+        vehicle.listeners.remove(record.take)
+        # 0: the default rate. A lost link leaves the vehicle's streams as they are: nothing to restore.
+        with contextlib.suppress(VehicleUnreachableError, CommandRefusedError):
+            set_streams(vehicle, 0)
+        if on_finish is not None:
+            on_finish()
+
+
+def _follow(vehicle: VehicleLink, record: FlightRecord, progress: bool) -> None:
+    duration = record.scenario.duration_s
+    bar = tqdm(total=duration, unit="s", desc=record.scenario.name, disable=not progress, bar_format=_BAR)
+    try:
+        while not record.finished:
+            vehicle.pump(0.05)
+            _advance(bar, min(record.time_in_maneuver_s, duration))
+            if not vehicle.link_alive(LINK_LOST_S):
+                raise VehicleUnreachableError(
+                    f"link lost: no HEARTBEAT from the vehicle for {LINK_LOST_S:g} s during the maneuver "
+                    f"(at {record.time_in_maneuver_s:.2f} s of {duration:g} s)"
+                )
+        _advance(bar, min(record.time_in_maneuver_s, duration))
+    finally:
+        bar.close()
+
+
+def _advance(bar: tqdm, n: float) -> None:
+    if n > bar.n:
+        bar.update(n - bar.n)  # tqdm throttles its own redraws
+
+
+_BAR = "{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s sim [{elapsed}<{remaining}]"
+
+
+def _last_warning(vehicle: VehicleLink, since: float) -> str | None:
+    texts = vehicle.warnings_since(since)
+    return texts[-1] if texts else None

@@ -1,0 +1,279 @@
+"""The ground station's link to one vehicle: heartbeat, message fan-out, commands with their ACKs.
+
+MAVProxy's conventions: the GCS is system 255, component 190 (MAV_COMP_ID_MISSIONPLANNER), and it
+talks to the autopilot, system 1 component 1. It sends its own HEARTBEAT at 1 Hz once it has a peer
+(the autopilot's GCS-lost failsafe listens for it during maneuvers). Everything received goes, in
+arrival order, to every listener (the Rerun telemetry, the flight record, the event printer): no
+message is ever filtered away while waiting for another (pymavlink's ``recv_match`` pitfall).
+
+Waits are sliced into short polls (``POLL_S``) so that Ctrl-C is taken within a tenth of a second.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import mavlink_bridge  # noqa: F401  (MAVLINK20 before pymavlink.mavutil)
+from mavlink_bridge.generated import ndido as mavlink
+from mavlink_bridge.link import Link, NoPeerError
+from mavlink_bridge.tlog import TlogRecorder
+
+GCS_SYSTEM = 255
+GCS_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
+VEHICLE_SYSTEM = 1
+VEHICLE_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
+HEARTBEAT_PERIOD_S = 1.0
+POLL_S = 0.05  # longest single wait: bounds the Ctrl-C latency
+COMMAND_TIMEOUT_S = 2.0  # per attempt, for the final ACK (IN_PROGRESS extends it)
+COMMAND_ATTEMPTS = 3
+DEFERRED_TIMEOUT_S = 15.0  # a command the vehicle answered IN_PROGRESS (a reset waits on the plant)
+STATUSTEXT_CHUNK = 50
+
+RESULT_NAMES = {getattr(mavlink, n): n.removeprefix("MAV_RESULT_") for n in dir(mavlink) if n.startswith("MAV_RESULT_")}
+
+
+class GcsError(RuntimeError):
+    """Something the user must be told: the message names what went wrong and what to do."""
+
+
+class VehicleUnreachableError(GcsError):
+    """Nothing answered, or the link to the vehicle was lost."""
+
+
+class CommandRefusedError(GcsError):
+    """The vehicle answered a command with something other than ACCEPTED."""
+
+
+@dataclass
+class LinkQuality:
+    """Packets received from the vehicle and lost on the way, from MAVLink's per-sender sequence."""
+
+    received: int = 0
+    lost: int = 0
+    _last_seq: int | None = None
+
+    def add(self, seq: int) -> None:
+        if self._last_seq is not None:
+            gap = (seq - self._last_seq - 1) % 256
+            if gap < 128:  # a larger gap is a reordering or a restart, not loss
+                self.lost += gap
+        self._last_seq = seq
+        self.received += 1
+
+    @property
+    def percent(self) -> float:
+        total = self.received + self.lost
+        return 100.0 * self.received / total if total else math.nan
+
+
+@dataclass
+class StatusTextAssembler:
+    """Reassembles MAVLink 2 chunked STATUSTEXT (id != 0): the chunk holding a NUL is the last."""
+
+    parts: dict[int, dict[int, str]] = field(default_factory=dict)
+
+    def add(self, msg: Any) -> str | None:
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
+        complete = len(text.split("\x00", 1)[0]) < STATUSTEXT_CHUNK
+        text = text.split("\x00", 1)[0]
+        if msg.id == 0:
+            return text
+        chunks = self.parts.setdefault(msg.id, {})
+        chunks[msg.chunk_seq] = text
+        if not complete:
+            return None
+        del self.parts[msg.id]
+        return "".join(chunks[i] for i in sorted(chunks))
+
+
+class VehicleLink:
+    def __init__(self, link: Link, master: str) -> None:
+        self.link = link
+        self.master = master
+        self.listeners: list[Callable[[Any], None]] = []
+        self.text_listeners: list[Callable[[int, str], None]] = []
+        self.idle_hooks: list[Callable[[], None]] = []  # run after every poll, also an empty one
+        self.heartbeat: Any | None = None
+        self.last_heartbeat_s = -math.inf
+        self.quality = LinkQuality()
+        self.texts: list[tuple[float, int, str]] = []  # (monotonic time, severity, text) of STATUSTEXT
+        self._assembler = StatusTextAssembler()
+        self._next_heartbeat = 0.0
+        self._backlog: deque[Any] = deque()  # received, not yet examined by wait_for
+
+    @classmethod
+    def open(
+        cls,
+        master: str,
+        signing_key: bytes | None = None,
+        tlog: TlogRecorder | None = None,
+        allow_remote: bool = False,
+    ) -> VehicleLink:
+        link = Link.open(
+            master,
+            source_system=GCS_SYSTEM,
+            source_component=GCS_COMPONENT,
+            signing_key=signing_key,
+            recorder=tlog,
+            allow_remote=allow_remote,
+        )
+        return cls(link, master)
+
+    def close(self) -> None:
+        self.link.close()
+
+    # --- receiving ----------------------------------------------------------------------------
+
+    def pump(self, timeout: float = POLL_S) -> list[Any]:
+        """Send our heartbeat when due, then receive for up to `timeout` and hand everything out."""
+        self._backlog.clear()  # the caller sees this batch whole: nothing is left for a later wait_for
+        return self._receive(timeout)
+
+    def _receive(self, timeout: float) -> list[Any]:
+        now = time.monotonic()
+        if now >= self._next_heartbeat and self.link.has_peer:
+            self._next_heartbeat = now + HEARTBEAT_PERIOD_S
+            self.send(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+                )
+            )
+        msgs = self.link.poll(min(timeout, POLL_S))
+        for msg in msgs:
+            self._take(msg)
+        for hook in self.idle_hooks:
+            hook()
+        return msgs
+
+    def _take(self, msg: Any) -> None:
+        from_vehicle = msg.get_srcSystem() == VEHICLE_SYSTEM and msg.get_srcComponent() == VEHICLE_COMPONENT
+        if from_vehicle:
+            self.quality.add(msg.get_seq())
+            kind = msg.get_type()
+            if kind == "HEARTBEAT":
+                self.heartbeat = msg
+                self.last_heartbeat_s = time.monotonic()
+            elif kind == "STATUSTEXT":
+                text = self._assembler.add(msg)
+                if text is not None:
+                    self.texts.append((time.monotonic(), msg.severity, text))
+                    for listener in self.text_listeners:
+                        listener(msg.severity, text)
+        for listener in self.listeners:
+            listener(msg)
+
+    def wait_for(self, predicate: Callable[[Any], bool], timeout: float) -> Any | None:
+        """The first message from now on for which predicate holds, or None at the timeout.
+
+        Messages after the match in the same batch stay queued for the next wait_for: a command's
+        IN_PROGRESS and final ACK often arrive in one poll, and the second must not be lost.
+        """
+        end = time.monotonic() + timeout
+        while True:
+            while self._backlog:
+                msg = self._backlog.popleft()
+                if predicate(msg):
+                    return msg
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            self._backlog.extend(self._receive(left))
+
+    def wait_heartbeat(self, timeout: float) -> Any:
+        msg = self.wait_for(_is_vehicle_heartbeat, timeout)
+        if msg is None:
+            raise VehicleUnreachableError(
+                f"no HEARTBEAT from the vehicle (system {VEHICLE_SYSTEM}, component {VEHICLE_COMPONENT}) on "
+                f"{self.master} within {timeout:g} s: is ndido-sitl running, with its --gcs pointing here?"
+            )
+        return msg
+
+    def link_alive(self, timeout_s: float) -> bool:
+        return time.monotonic() - self.last_heartbeat_s <= timeout_s
+
+    # --- sending ------------------------------------------------------------------------------
+
+    def send(self, msg: Any) -> None:
+        try:
+            self.link.send(msg)
+        except NoPeerError as exc:
+            raise VehicleUnreachableError(f"cannot send to the vehicle on {self.master}: {exc}") from exc
+
+    def warnings_since(self, since_s: float) -> list[str]:
+        """STATUSTEXT of warning severity or worse received since a monotonic time (refusal reasons)."""
+        return [text for t, sev, text in self.texts if t >= since_s and sev <= mavlink.MAV_SEVERITY_WARNING]
+
+    def command(
+        self,
+        command: int,
+        *params: float,
+        timeout: float = COMMAND_TIMEOUT_S,
+        attempts: int = COMMAND_ATTEMPTS,
+        deferred_timeout: float = DEFERRED_TIMEOUT_S,
+    ) -> Any:
+        """COMMAND_LONG with retries (confirmation counting up) until its final COMMAND_ACK.
+
+        Raises CommandRefusedError (with the vehicle's STATUSTEXT reason) unless ACCEPTED, and
+        VehicleUnreachableError when no final ACK comes.
+        """
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        started = time.monotonic()
+        for confirmation in range(attempts):
+            self.send(
+                mavlink.MAVLink_command_long_message(VEHICLE_SYSTEM, VEHICLE_COMPONENT, command, confirmation, *p)
+            )
+            ack = self.wait_for(lambda m: _is_ack(m, command), timeout)
+            if ack is None:
+                continue  # lost on the way (or its ACK was): resend, as MAVLink's command protocol does
+            if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                # Taken and under way: never resend (a second maneuver start would fly it twice).
+                ack = self.wait_for(lambda m: _is_ack(m, command) and not _in_progress(m), deferred_timeout)
+                if ack is None:
+                    raise VehicleUnreachableError(
+                        f"{command_name(command)}: IN_PROGRESS, then no final COMMAND_ACK within {deferred_timeout:g} s"
+                    )
+            if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+                self.wait_for(lambda m: False, 0.05)  # the reason's STATUSTEXT may trail the ACK
+                raise CommandRefusedError(self._refusal(command, ack.result, started))
+            return ack
+        raise VehicleUnreachableError(
+            f"{command_name(command)}: no COMMAND_ACK from the vehicle after {attempts} attempts"
+        )
+
+    def _refusal(self, command: int, result: int, since_s: float) -> str:
+        """The refusal, with the vehicle's reason: its STATUSTEXT (sent just before the ACK) of warning
+        severity or worse."""
+        reasons = self.warnings_since(since_s)
+        why = f" ({reasons[-1]})" if reasons else ""
+        return f"{command_name(command)}: {RESULT_NAMES.get(result, result)}{why}"
+
+    def set_message_interval(self, msg_id: int, interval_us: float) -> None:
+        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+
+
+def command_name(command: int) -> str:
+    for name in dir(mavlink):
+        if name.startswith("MAV_CMD_") and getattr(mavlink, name) == command:
+            return name
+    return f"command {command}"
+
+
+def _is_vehicle_heartbeat(msg: Any) -> bool:
+    return (
+        msg.get_type() == "HEARTBEAT"
+        and msg.get_srcSystem() == VEHICLE_SYSTEM
+        and msg.get_srcComponent() == VEHICLE_COMPONENT
+    )
+
+
+def _is_ack(msg: Any, command: int) -> bool:
+    return msg.get_type() == "COMMAND_ACK" and msg.command == command and msg.get_srcSystem() == VEHICLE_SYSTEM
+
+
+def _in_progress(msg: Any) -> bool:
+    return msg.result == mavlink.MAV_RESULT_IN_PROGRESS

@@ -1,0 +1,266 @@
+"""`ndido-gcs` against a running `ndido-sitl`: real launcher, plant and autopilot processes, and the GCS
+as a child process with its real UDP socket, tlog and Rerun recording.
+
+One SITL (lockstep, --speed max, perfect sensors) serves the whole module; the tests run in order on one
+xdist worker (the `gcs-sitl` group). Each GCS invocation binds the SITL's GCS port for its lifetime, as
+QGroundControl would.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rrd_reading import component_rows, temporal_chunks, verify_rrd
+from test_sitl_end_to_end import Launcher  # the launcher harness, shared with the SITL's own end-to-end test
+
+import mavlink_bridge  # noqa: F401
+
+REPO = Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.xdist_group("gcs-sitl")
+GCS_TIMEOUT_S = 120.0
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class GcsRunner:
+    def __init__(self, port: int, work: Path) -> None:
+        self.port = port
+        self.work = work
+
+    def command(self, *args: str, rerun: str = "none", tlog: Path | None = None) -> list[str]:
+        cmd = [sys.executable, "-m", "gcs.cli", "--master", f"udpin:127.0.0.1:{self.port}", "--rerun", rerun]
+        if tlog is not None:
+            cmd += ["--tlog", str(tlog)]
+        return cmd + list(args)
+
+    def run(self, *args: str, **kwargs) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            self.command(*args, **kwargs), cwd=self.work, capture_output=True, text=True, timeout=GCS_TIMEOUT_S
+        )
+
+    def json(self, *args: str, **kwargs) -> dict:
+        proc = self.run(*args, "--json", **kwargs)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return json.loads(proc.stdout)
+
+
+@pytest.fixture(scope="module")
+def gcs(tmp_path_factory) -> GcsRunner:
+    work = tmp_path_factory.mktemp("gcs")
+    port = free_udp_port()
+    launcher = Launcher(port, work / "sitl")
+    try:
+        launcher.wait_started()
+        runner = GcsRunner(port, work)
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:  # the autopilot warms up before its first heartbeat
+            if runner.run("--heartbeat-timeout", "2", "status").returncode == 0:
+                break
+        yield runner
+    finally:
+        assert launcher.stop() == 0
+
+
+def test_status_reports_the_vehicle(gcs: GcsRunner) -> None:
+    doc = gcs.json("status")
+    assert doc["system"] == 1 and doc["component"] == 1 and doc["type"] == "fixed-wing"
+    assert doc["mode"] == "hold" and doc["law"] == "ndi-do" and doc["armed"] is True
+    assert doc["link_received"] > 10 and doc["link_quality_percent"] > 50.0
+
+
+def test_params_get_set_and_refusals_leave_the_value(gcs: GcsRunner) -> None:
+    listed = gcs.json("params", "list")
+    assert len(listed) >= 20 and listed["CTRL_LAW"] == 1.0 and listed["NDO_L_P"] == 3.0
+    assert gcs.json("params", "set", "NDO_L_P", "4.5") == {"NDO_L_P": 4.5}
+    assert gcs.json("params", "get", "ndo_l_p") == {"NDO_L_P": 4.5}
+    out_of_range = gcs.run("params", "set", "NDO_L_P", "1e6")
+    assert out_of_range.returncode == 4 and "NDO_L_P" in out_of_range.stderr and "refused" in out_of_range.stderr
+    unknown = gcs.run("params", "set", "NO_SUCH_PARAM", "1")
+    assert unknown.returncode == 4 and "unknown parameter 'NO_SUCH_PARAM'" in unknown.stderr
+    assert gcs.json("params", "get", "NDO_L_P") == {"NDO_L_P": 4.5}
+    assert gcs.json("params", "set", "NDO_L_P", "3") == {"NDO_L_P": 3.0}
+
+
+def test_modes_setpoints_law_and_arming(gcs: GcsRunner) -> None:
+    assert gcs.run("rates", "--q", "2").returncode == 0
+    assert gcs.json("status")["mode"] == "rates"
+    too_fast = gcs.run("rates", "--p", "500")
+    assert too_fast.returncode == 4 and "360 deg/s" in too_fast.stderr
+    assert gcs.run("aero-angles", "--alpha", "5").returncode == 0
+    assert gcs.json("status")["mode"] == "aero-angles"
+    beyond = gcs.run("aero-angles", "--alpha", "100")
+    assert beyond.returncode == 4 and "alpha" in beyond.stderr
+    assert gcs.run("trajectory", "--V", "200", "--gamma", "2").returncode == 0
+    assert gcs.json("status")["mode"] == "trajectory"
+    assert gcs.run("law", "indi").returncode == 0
+    assert gcs.json("status")["law"] == "indi"
+    assert gcs.run("law", "ndi-do").returncode == 0
+    refused = gcs.run("disarm")
+    assert refused.returncode == 4 and "21196" in refused.stderr
+    assert gcs.json("status")["armed"] is True
+    assert gcs.run("mode", "hold").returncode == 0
+    assert gcs.json("status")["mode"] == "hold"
+    bad = gcs.run("mode", "sideways")
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr
+
+
+def test_bad_input_exits_2_with_the_reason(gcs: GcsRunner, tmp_path: Path) -> None:
+    unknown = gcs.run("maneuver", "no-such-maneuver")
+    assert unknown.returncode == 2 and "unknown scenario 'no-such-maneuver'" in unknown.stderr
+    broken = tmp_path / "broken.toml"
+    broken.write_text("name = 'x'\nmode = 'rates'\n[[segment]]\nstart_s = 'soon'\n")
+    malformed = gcs.run("maneuver", str(broken))
+    assert malformed.returncode == 2 and "broken.toml" in malformed.stderr
+    assert gcs.run("rates", "--q", "nan").returncode == 2
+    assert gcs.run("--rerun", "bogus:1", "watch", "--seconds", "0.1").returncode == 2
+
+
+def test_unreachable_vehicle_is_a_clear_error() -> None:
+    port = free_udp_port()  # nobody sends there
+    started = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "--master", f"udpin:127.0.0.1:{port}", "--heartbeat-timeout", "1", "status"],
+        cwd=REPO, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 3
+    assert "no HEARTBEAT from the vehicle" in proc.stderr and "ndido-sitl" in proc.stderr
+    assert time.monotonic() - started < 30
+
+
+def test_scenario_for_another_vehicle_is_refused(gcs: GcsRunner) -> None:
+    proc = gcs.run("maneuver", "rig-aoa-pulse", "--no-progress")
+    assert proc.returncode == 4
+    assert "scenario is for the scale-model" in proc.stderr and "full-scale" in proc.stderr
+    assert gcs.json("status")["mode"] == "hold"
+
+
+def _tlog_messages(path: Path) -> list:
+    from mavlink_bridge.binding import bind_dialect
+
+    bind_dialect()
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path), dialect="ndido")
+    out = []
+    while (msg := log.recv_msg()) is not None:
+        out.append(msg)
+    return out
+
+
+def test_cobra_maneuver_metrics_tlog_and_recording(gcs: GcsRunner, tmp_path: Path) -> None:
+    from autopilot.scenario import load_scenario
+    from autopilot.tracking_metrics import T_ALPHA, tracking_metrics
+    from ndido_sim.run import metrics, run_scenario
+
+    rrd, tlog = tmp_path / "cobra.rrd", tmp_path / "cobra.tlog"
+    report = gcs.json("maneuver", "cobra", "--law", "ndi-do", "--no-progress", rerun=f"save:{rrd}", tlog=tlog)
+    sim = run_scenario(load_scenario("cobra"), "ndi-do", sensors="perfect")
+    expected = metrics(sim)
+
+    # The document has ndido-sim run --json's keys, metrics included.
+    for key in ("scenario", "law", "vehicle", "rig", "diverged", "divergence_reason", "sim_time_s", "metrics"):
+        assert key in report
+    assert report["scenario"] == "cobra" and report["law"] == "ndi-do" and report["diverged"] is False
+    assert report["maneuver_state"] == "completed" and report["sim_time_s"] == pytest.approx(30.0)
+    assert set(report["metrics"]) == set(expected)
+    coverage = report["telemetry_coverage"]
+    assert coverage > 0.5, coverage
+
+    # Recomputed from the tlog the GCS wrote, over the rows that arrived, the metrics equal ndido-sim's
+    # over the same rows to the float32 of the wire (measured: 1e-6 relative); all rows: within 2%.
+    from gcs.flight_record import FlightRecord
+
+    msgs = _tlog_messages(tlog)
+    running = [m for m in msgs if m.get_type() == "NDIDO_MANEUVER_STATUS" and m.state == 3]
+    record = FlightRecord(load_scenario("cobra"), running[0].upload_id)
+    for m in msgs:
+        record.take(m)
+    assert record.metrics() == pytest.approx({k: v for k, v in report["metrics"].items()}, rel=1e-12, nan_ok=True)
+    rows, _, _ = record.rows()
+    received = np.isfinite(rows[:, T_ALPHA])
+    assert np.nanmax(np.abs(rows[received, T_ALPHA] - sim.truth[received, T_ALPHA])) < 1e-5
+    truth = sim.truth.copy()
+    truth[~received] = np.nan
+    commands, setpoints = sim.commands[:, :6].copy(), sim.setpoints[:, :3].copy()
+    commands[~received[:-1]] = np.nan  # a row's setpoint and commands came in its own message
+    setpoints[~received[:-1]] = np.nan
+    limits = sim.surface_limits.astype(np.float32).astype(np.float64)
+    same_rows = tracking_metrics("rates", truth, setpoints, commands, limits, sim.trim.vehicle.surface_names)
+    for key in ("rmse_q_deg_s", "peak_q_deg_s", "max_alpha_deg", "final_alpha_deg", "final_pitch_deg"):
+        assert report["metrics"][key] == pytest.approx(same_rows[key], rel=1e-4, abs=1e-4), key
+        if coverage > 0.95:
+            assert report["metrics"][key] == pytest.approx(expected[key], rel=0.02, abs=0.05), key
+
+    # The tlog: both directions, readable by pymavlink's mavlogdump with our dialect.
+    kinds = Counter(m.get_type() for m in msgs)
+    assert kinds["NDIDO_MANEUVER_UPLOAD"] >= 1 and kinds["COMMAND_LONG"] >= 1  # what the GCS sent
+    assert kinds["NDIDO_FLIGHT_STATE"] >= 0.5 * 3000 and kinds["HEARTBEAT"] >= 2
+    dump = subprocess.run(
+        [sys.executable, "-m", "mavlink_bridge.mavlogdump", "--types", "NDIDO_FLIGHT_STATE", str(tlog)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert dump.returncode == 0 and dump.stdout.count("NDIDO_FLIGHT_STATE {") == kinds["NDIDO_FLIGHT_STATE"]
+
+    # The recording: read back with Rerun's own reader; one row per NDIDO_FLIGHT_STATE received, same values.
+    _check_recording(rrd, msgs)
+
+
+def _check_recording(rrd: Path, msgs: list) -> None:
+    from gcs import rerun_telemetry as rt
+
+    states = sorted((m for m in msgs if m.get_type() == "NDIDO_FLIGHT_STATE"), key=lambda m: m.time_usec)
+    chunks = temporal_chunks(rrd)
+    for path in (rt.VEHICLE, rt.AERO_ANGLES_ACTUAL, rt.BODY_RATES_ACTUAL, rt.SURFACES_COMMANDED, rt.EVENTS):
+        assert path in chunks, path
+    rates = component_rows(chunks[rt.BODY_RATES_ACTUAL], "Scalars:scalars")
+    assert len(rates) == len(states)  # one row per message received, none lost between the link and the file
+    q_logged = np.array([row[1] for row in rates])
+    np.testing.assert_allclose(q_logged, np.degrees([m.q for m in states]), rtol=1e-6, atol=1e-9)
+    verify_rrd(rrd)
+
+
+def test_ctrl_c_during_a_maneuver_is_quick_and_leaves_whole_records(gcs: GcsRunner, tmp_path: Path) -> None:
+    rrd, tlog = tmp_path / "split.rrd", tmp_path / "split.tlog"
+    proc = subprocess.Popen(
+        gcs.command("maneuver", "split-s", "--no-progress", rerun=f"save:{rrd}", tlog=tlog),
+        cwd=gcs.work, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=dict(os.environ),
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "maneuver split-s started" in line:
+                break
+        proc.send_signal(signal.SIGINT)
+        sent = time.monotonic()
+        rest = proc.communicate(timeout=30)[1]
+        took = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, rest[-2000:]
+    assert took < 1.0, f"Ctrl-C took {took:.2f} s"
+    assert "interrupted" in rest
+    msgs = _tlog_messages(tlog)
+    assert any(m.get_type() == "NDIDO_FLIGHT_STATE" for m in msgs)
+    verify_rrd(rrd)
+    # The vehicle flies on (its GCS-lost failsafe would take over after 3 s); the next GCS finds it.
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and gcs.json("status")["mode"] == "maneuver":
+        time.sleep(0.5)
+    assert gcs.json("status")["mode"] in ("hold", "failsafe")
+    assert not math.isnan(took)
