@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed-dev
 
-.PHONY: demo test lint format bench database clean
+.PHONY: demo sim-demo test lint format bench database clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,20 +17,30 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --no-deps mavproxy==1.8.75 pyserial==3.5
 	@touch $(STAMP)
 
-## demo: trim (open-loop modes), then fly the Cobra under every law, nominal and +30% moments, and the rig pulse
+## demo: launch ndido-sitl (lockstep, real time) and fly a maneuver from ndido-gcs, streaming to Rerun
+##       (a viewer when there is a display, else an .rrd), then print the metrics and where the records are.
+##       Choose with MANEUVER, LAW and SPEED (make demo MANEUVER=split-s LAW=ndi SPEED=4), or pass ARGS.
+MANEUVER ?= cobra
+LAW      ?= ndi-do
+SPEED    ?= 1
 demo: $(STAMP)
+	$(BIN)/python -m gcs.demo --maneuver $(MANEUVER) --law $(LAW) --speed $(SPEED) $(ARGS)
+
+## sim-demo: the in-process simulator: trims (open-loop modes), the Cobra under every law (nominal and +30%
+##           aerodynamic moments) and the tunnel alpha pulse, figures in runs/sim-demo/
+sim-demo: $(STAMP)
 	$(BIN)/ndido-sim trim --vehicle full-scale --speed 200 --altitude 3000
 	@echo
 	$(BIN)/ndido-sim trim --vehicle scale-model --rig --alpha-deg 20
 	@echo
-	@mkdir -p runs/demo
-	$(BIN)/ndido-sim compare cobra --laws ndi,ndi-do,indi --plot runs/demo/cobra.png
+	@mkdir -p runs/sim-demo
+	$(BIN)/ndido-sim compare cobra --laws ndi,ndi-do,indi --plot runs/sim-demo/cobra.png
 	@echo
-	$(BIN)/ndido-sim compare cobra --laws ndi,ndi-do --aero-moment-scale 0.3 --plot runs/demo/cobra-moments-plus-30pct.png
+	$(BIN)/ndido-sim compare cobra --laws ndi,ndi-do --aero-moment-scale 0.3 --plot runs/sim-demo/cobra-moments-plus-30pct.png
 	@echo
-	$(BIN)/ndido-sim run rig-aoa-pulse --law ndi-do --plot runs/demo/rig-aoa-pulse.png --csv runs/demo/rig-aoa-pulse.csv
+	$(BIN)/ndido-sim run rig-aoa-pulse --law ndi-do --plot runs/sim-demo/rig-aoa-pulse.png --csv runs/sim-demo/rig-aoa-pulse.csv
 	@echo
-	@echo "Figures and a time history: runs/demo/ (cobra.png, cobra-moments-plus-30pct.png, rig-aoa-pulse.png/.csv)"
+	@echo "Figures and a time history: runs/sim-demo/ (cobra.png, cobra-moments-plus-30pct.png, rig-aoa-pulse.png/.csv)"
 
 ## test: lint, format check, then the whole test suite
 test: $(STAMP)
