@@ -80,7 +80,7 @@ class Session:
 
     def __init__(self, args: argparse.Namespace, streaming: bool) -> None:
         self.args = args
-        self.run_dir = Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+        self.run_dir = Path(args.out) if args.out else Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
         self.tlog_path = Path(args.tlog) if args.tlog else self.run_dir / "gcs.tlog"
         self.tlog: TlogRecorder | None = None
         self.vehicle: VehicleLink | None = None
@@ -307,7 +307,8 @@ def build_parser() -> argparse.ArgumentParser:
         default="auto",
         help="auto (viewer if a display exists, else save), spawn, save:PATH, connect:URL, serve[:HOST:PORT], none",
     )
-    p.add_argument("--tlog", help="tlog path (default runs/<UTC timestamp>/gcs.tlog)")
+    p.add_argument("--out", help="session folder for the tlog and the .rrd (default runs/<UTC timestamp>/)")
+    p.add_argument("--tlog", help="tlog path (default <session folder>/gcs.tlog)")
     p.add_argument(
         "--heartbeat-timeout", type=finite_number, default=HEARTBEAT_TIMEOUT_S, help="s to wait for the vehicle"
     )

@@ -83,8 +83,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             code = gcs_cli.main(
                 [
-                    "--master", f"udpin:127.0.0.1:{port}", "--rerun", _rerun_sink(args.rerun, out),
-                    "--tlog", str(out / "gcs.tlog"), "--heartbeat-timeout", str(STARTUP_TIMEOUT_S),
+                    "--master", f"udpin:127.0.0.1:{port}", "--rerun", args.rerun, "--out", str(out),
+                    "--heartbeat-timeout", str(STARTUP_TIMEOUT_S),
                     "maneuver", args.maneuver, "--law", args.law,
                 ]
             )  # fmt: skip
@@ -92,15 +92,6 @@ def main(argv: list[str] | None = None) -> int:
             _stop(sitl)
     _where(out, args.rerun)
     return code
-
-
-def _rerun_sink(sink: str, out: Path) -> str:
-    """auto and spawn save into the demo's folder when they save (no display)."""
-    from gcs.rerun_sink import has_display
-
-    if sink in ("auto", "spawn") and not has_display():
-        return f"save:{out / 'flight.rrd'}"
-    return sink
 
 
 def _stop(sitl: subprocess.Popen) -> None:

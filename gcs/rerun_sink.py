@@ -102,8 +102,7 @@ def open_recording(
         recording.set_sinks(server)
         return recording, f"serving the recording on {server.uri}; open it with: rerun {server.uri}"
     if not has_display():
-        why = "no display (DISPLAY/WAYLAND_DISPLAY unset), so not opening a viewer: " if kind == "spawn" else ""
-        return recording, _save(recording, default_path, why)
+        return recording, _save(recording, default_path, "no display (DISPLAY/WAYLAND_DISPLAY unset), so no viewer: ")
     executable = _viewer_executable()
     if executable is None:
         return recording, _save(recording, default_path, "no `rerun` viewer executable found: ")

@@ -264,3 +264,30 @@ def test_ctrl_c_during_a_maneuver_is_quick_and_leaves_whole_records(gcs: GcsRunn
         time.sleep(0.5)
     assert gcs.json("status")["mode"] in ("hold", "failsafe")
     assert not math.isnan(took)
+
+
+def test_lost_link_during_a_maneuver_exits_3_with_whole_records(tmp_path: Path) -> None:
+    """The SITL (real time, so the Cobra lasts 30 s) is stopped under a flying GCS."""
+    port = free_udp_port()
+    launcher = Launcher(port, tmp_path / "sitl", speed="1")
+    rrd, tlog = tmp_path / "lost.rrd", tmp_path / "lost.tlog"
+    runner = GcsRunner(port, tmp_path)
+    try:
+        launcher.wait_started()
+        proc = subprocess.Popen(
+            runner.command("--heartbeat-timeout", "120", "maneuver", "cobra", "--no-progress", rerun=f"save:{rrd}",
+                           tlog=tlog),
+            cwd=tmp_path, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "maneuver cobra started" in line:
+                break
+        time.sleep(1.0)
+    finally:
+        launcher.stop()
+    rest = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 3, rest[-2000:]
+    assert "link lost" in rest
+    assert any(m.get_type() == "NDIDO_FLIGHT_STATE" for m in _tlog_messages(tlog))
+    verify_rrd(rrd)
