@@ -298,7 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
         description="The ndido ground station: command the SITL vehicle, fly maneuvers, record tlogs and Rerun.",
-        epilog="Examples: ndido-gcs status; ndido-gcs maneuver cobra --law ndi-do; ndido-gcs params set NDO_L 4",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--master", default=DEFAULT_MASTER, help="MAVLink connection string (default %(default)s)")
     p.add_argument("--signing-key-file", help="MAVLink 2 signing passphrase file (first line), as the vehicle's")
@@ -380,6 +381,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 STREAMING = ("maneuver", "watch")
+EPILOG = """examples:
+  ndido-gcs status
+  ndido-gcs maneuver cobra --law ndi-do
+  ndido-gcs --rerun save:cobra.rrd maneuver my-maneuver.toml --json > metrics.json
+  ndido-gcs aero-angles --alpha 20
+  ndido-gcs params set NDO_L_P 4
+
+exit codes:
+  0    done
+  1    the maneuver did not complete (failsafe, abort, divergence)
+  2    bad input (options, scenario file, signing key file, Rerun sink)
+  3    the vehicle is unreachable, or the link was lost
+  4    the vehicle refused (its reason is printed)
+  130  interrupted (Ctrl-C); the tlog and the recording are closed whole
+"""
 
 
 def main(argv: list[str] | None = None) -> int:
