@@ -103,7 +103,7 @@ def upload(vehicle: VehicleLink, text: bytes, upload_id: int, name: str) -> None
             if ack is not None:
                 break
         if ack is None:
-            raise VehicleUnreachableError(f"upload: no acknowledgement of chunk {seq + 1}/{len(chunks)}")
+            raise vehicle.no_answer(f"upload: no acknowledgement of chunk {seq + 1}/{len(chunks)}")
         if ack.result not in (mavlink.NDIDO_UPLOAD_RESULT_CHUNK_OK, mavlink.NDIDO_UPLOAD_RESULT_COMPLETE):
             vehicle.pump(0.05)
             reasons = vehicle.warnings_since(since)

@@ -65,7 +65,7 @@ def fetch_all(vehicle: VehicleLink, timeout: float = LIST_TIMEOUT_S) -> list[Par
             for index in sorted(set(range(count)) - set(got)):  # lost on the way: ask again, one by one
                 got[index] = read(vehicle, index)
     if count is None:
-        raise VehicleUnreachableError(f"no PARAM_VALUE from the vehicle within {timeout:g} s")
+        raise vehicle.no_answer(f"no PARAM_VALUE from the vehicle within {timeout:g} s")
     missing = sorted(set(range(count)) - set(got))
     if missing:
         raise VehicleUnreachableError(f"parameters {missing} never arrived")
@@ -89,7 +89,7 @@ def read(vehicle: VehicleLink, key: str | int) -> ParamValue:
         refused = vehicle.warnings_since(since)
         if refused:
             raise CommandRefusedError(f"parameter {key!r}: {refused[-1]}")
-    raise VehicleUnreachableError(f"parameter {key!r}: no answer from the vehicle")
+    raise vehicle.no_answer(f"parameter {key!r}: no answer from the vehicle")
 
 
 def write(vehicle: VehicleLink, name: str, value: float) -> ParamValue:
@@ -112,4 +112,4 @@ def write(vehicle: VehicleLink, name: str, value: float) -> ParamValue:
             return _value(echo)
         if refused:  # an unknown name gets no echo, only the reason
             raise CommandRefusedError(refused[-1])
-    raise VehicleUnreachableError(f"PARAM_SET {name}: no echo from the vehicle")
+    raise vehicle.no_answer(f"PARAM_SET {name}: no echo from the vehicle")

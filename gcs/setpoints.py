@@ -19,7 +19,6 @@ from gcs.vehicle_link import (
     VEHICLE_SYSTEM,
     CommandRefusedError,
     VehicleLink,
-    VehicleUnreachableError,
 )
 from mavlink_bridge.generated import ndido as mavlink
 
@@ -94,4 +93,4 @@ def send_setpoint(vehicle: VehicleLink, setpoint: Setpoint, thrust: float | None
             refused = vehicle.warnings_since(since)
             if refused:
                 raise CommandRefusedError(refused[-1])
-    raise VehicleUnreachableError(f"{setpoint.label}: the vehicle never showed it in NDIDO_FLIGHT_STATE")
+    raise vehicle.no_answer(f"{setpoint.label}: the vehicle never showed it in NDIDO_FLIGHT_STATE")

@@ -101,6 +101,8 @@ class VehicleLink:
         self.heartbeat: Any | None = None
         self.last_heartbeat_s = -math.inf
         self.quality = LinkQuality()
+        self.vehicle_signs = False  # the vehicle's packets carry MAVLink 2 signatures
+        self.signing = False  # we sign ours (set by open)
         self.texts: list[tuple[float, int, str]] = []  # (monotonic time, severity, text) of STATUSTEXT
         self._assembler = StatusTextAssembler()
         self._next_heartbeat = 0.0
@@ -122,7 +124,9 @@ class VehicleLink:
             recorder=tlog,
             allow_remote=allow_remote,
         )
-        return cls(link, master)
+        vehicle = cls(link, master)
+        vehicle.signing = signing_key is not None
+        return vehicle
 
     def close(self) -> None:
         self.link.close()
@@ -157,6 +161,7 @@ class VehicleLink:
             kind = msg.get_type()
             if kind == "HEARTBEAT":
                 self.heartbeat = msg
+                self.vehicle_signs = _carries_signature(msg)
                 self.last_heartbeat_s = time.monotonic()
             elif kind == "STATUSTEXT":
                 text = self._assembler.add(msg)
@@ -198,6 +203,13 @@ class VehicleLink:
 
     # --- sending ------------------------------------------------------------------------------
 
+    def no_answer(self, what: str) -> VehicleUnreachableError:
+        """The error for a vehicle that heartbeats but does not answer, with the likeliest cause."""
+        hint = ""
+        if self.vehicle_signs and not self.signing:
+            hint = " (the vehicle signs its packets and ignores unsigned commands: pass --signing-key-file)"
+        return VehicleUnreachableError(f"{what}{hint}")
+
     def send(self, msg: Any) -> None:
         try:
             self.link.send(msg)
@@ -234,16 +246,14 @@ class VehicleLink:
                 # Taken and under way: never resend (a second maneuver start would fly it twice).
                 ack = self.wait_for(lambda m: _is_ack(m, command) and not _in_progress(m), deferred_timeout)
                 if ack is None:
-                    raise VehicleUnreachableError(
+                    raise self.no_answer(
                         f"{command_name(command)}: IN_PROGRESS, then no final COMMAND_ACK within {deferred_timeout:g} s"
                     )
             if ack.result != mavlink.MAV_RESULT_ACCEPTED:
                 self.wait_for(lambda m: False, 0.05)  # the reason's STATUSTEXT may trail the ACK
                 raise CommandRefusedError(self._refusal(command, ack.result, started))
             return ack
-        raise VehicleUnreachableError(
-            f"{command_name(command)}: no COMMAND_ACK from the vehicle after {attempts} attempts"
-        )
+        raise self.no_answer(f"{command_name(command)}: no COMMAND_ACK from the vehicle after {attempts} attempts")
 
     def _refusal(self, command: int, result: int, since_s: float) -> str:
         """The refusal, with the vehicle's reason: its STATUSTEXT (sent just before the ACK) of warning
@@ -261,6 +271,12 @@ def command_name(command: int) -> str:
         if name.startswith("MAV_CMD_") and getattr(mavlink, name) == command:
             return name
     return f"command {command}"
+
+
+def _carries_signature(msg: Any) -> bool:
+    """The packet had a signature block (pymavlink's get_signed() is True only once one is verified)."""
+    buf = msg.get_msgbuf()
+    return len(buf) > 2 and buf[0] == mavlink.PROTOCOL_MARKER_V2 and bool(buf[2] & mavlink.MAVLINK_IFLAG_SIGNED)
 
 
 def _is_vehicle_heartbeat(msg: Any) -> bool:

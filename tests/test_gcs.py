@@ -291,3 +291,26 @@ def test_lost_link_during_a_maneuver_exits_3_with_whole_records(tmp_path: Path) 
     assert "link lost" in rest
     assert any(m.get_type() == "NDIDO_FLIGHT_STATE" for m in _tlog_messages(tlog))
     verify_rrd(rrd)
+
+
+def test_signed_vehicle_obeys_only_the_keyed_ground_station(tmp_path: Path) -> None:
+    key = tmp_path / "key.txt"
+    key.write_text("  correct horse battery staple \n")  # surrounding whitespace is stripped
+    port = free_udp_port()
+    launcher = Launcher(port, tmp_path / "sitl", extra=("--signing-key-file", str(key)))
+    runner = GcsRunner(port, tmp_path)
+    try:
+        launcher.wait_started()
+        keyed = ("--signing-key-file", str(key), "--heartbeat-timeout", "120")
+        doc = json.loads(runner.run(*keyed, "status", "--json").stdout)
+        assert doc["signing"] is True and doc["mode"] == "hold"
+        assert json.loads(runner.run(*keyed, "params", "set", "NDO_L_Q", "5", "--json").stdout) == {"NDO_L_Q": 5.0}
+        unkeyed = runner.run("params", "set", "NDO_L_Q", "7")
+        assert unkeyed.returncode == 3 and "--signing-key-file" in unkeyed.stderr
+        wrong = tmp_path / "wrong.txt"
+        wrong.write_text("tr0ub4dor&3\n")
+        assert runner.run("--signing-key-file", str(wrong), "rates", "--q", "5").returncode == 3
+        assert json.loads(runner.run(*keyed, "params", "get", "NDO_L_Q", "--json").stdout) == {"NDO_L_Q": 5.0}
+        assert json.loads(runner.run(*keyed, "status", "--json").stdout)["mode"] == "hold"
+    finally:
+        assert launcher.stop() == 0
