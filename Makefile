@@ -48,6 +48,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/sim_speed.py
 	$(BIN)/python bench/controller_step.py
 	$(BIN)/python bench/montecarlo_speed.py
+	# SITL timing: the realtime run is 30 s here; the issue's 10-minute figure is the script's default
+	$(BIN)/python bench/sitl_timing.py --seconds 30
 
 ## database: rebuild the shipped aerodynamic database from its build script
 database: $(STAMP)
