@@ -196,9 +196,23 @@ def test_every_project_message_round_trips() -> None:
         ),
         mavlink.MAVLink_ndido_vane_angles_message(123456789, 0.3, -0.02),
         mavlink.MAVLink_ndido_flight_state_message(
-            123456789, 0.3, -0.02, 0.1, 200.0, 0.05, 1.2, 0.1, 0.7, -0.2, 0.4,
-            math.nan, math.nan, math.nan, [0.1, -0.1, 0.2, -0.2, 0.0, 0.05], 37000.0,
-        ),  # fmt: skip
+            123456789,
+            0.3,
+            -0.02,
+            0.1,
+            200.0,
+            0.05,
+            1.2,
+            0.1,
+            0.7,
+            -0.2,
+            0.4,
+            math.nan,
+            math.nan,
+            math.nan,
+            [0.1, -0.1, 0.2, -0.2, 0.0, 0.05],
+            37000.0,
+        ),
     ]
     assert {m.id for m in messages} == set(_own_definitions()[0])
     for msg in messages:
