@@ -67,8 +67,9 @@ class PlantLink:
         log.info("plant connected (%s)", self.spec)
         return True
 
-    def poll(self) -> list[Any]:
-        return self.link.poll(0.0) if self.link is not None else []
+    def receive(self) -> list[Any]:
+        """What the plant sent, read without waiting (the service's select found the link ready)."""
+        return self.link.receive() if self.link is not None else []
 
     def send(self, msg: Any) -> bool:
         if self.link is None:
@@ -108,19 +109,10 @@ class PlantLink:
         )
 
     def sockets(self) -> list[Any]:
-        return link_sockets(self.link) if self.link is not None else []
+        return self.link.sockets() if self.link is not None else []
 
     def close(self) -> None:
         if self.link is not None:
             self.bad_data_seen += self.link.stats.bad_data + self.link.stats.unknown
             self.link.close()
             self.link = None
-
-
-def link_sockets(link: Link) -> list[Any]:
-    """The link's readable sockets, for one select over the plant and GCS links together.
-
-    Link has no public accessor for them (poll() selects on one link only); the attributes read
-    here are its listener and data socket.
-    """
-    return [s for s in (getattr(link, "_listener", None), getattr(link, "_sock", None)) if s is not None]

@@ -61,7 +61,7 @@ from autopilot.maneuver_upload import UploadAssembler
 from autopilot.mavlink_util import AUTOPILOT_COMPONENT, AUTOPILOT_SYSTEM, statustext_messages
 from autopilot.param_protocol import ParamProtocol
 from autopilot.parameters import LAW_NAMES, ParameterError, ParameterSet, law_code
-from autopilot.plant_link import PlantLink, link_sockets
+from autopilot.plant_link import PlantLink
 from autopilot.reset_sequence import PLANT_ACK_TIMEOUT_S, ResetRequest, ResetSequencer
 from autopilot.telemetry import CONTROL_PERIOD_US, LinkCounters, TelemetryBuilder, TelemetryScheduler
 from autopilot.vehicle_commands import VehicleCommands
@@ -234,7 +234,7 @@ class AutopilotService:
     def _wait(self, timeout: float) -> tuple[bool, bool]:
         """Wait for either link to be readable; (plant ready, GCS ready). Polling only a ready link saves
         a select per period, a few percent of a lockstep exchange."""
-        plant, gcs = self.plant.sockets(), link_sockets(self.gcs)
+        plant, gcs = self.plant.sockets(), self.gcs.sockets()
         if not plant and not gcs:
             time.sleep(timeout)
             return False, False
@@ -245,7 +245,7 @@ class AutopilotService:
         return any(s in ready for s in plant), any(s in ready for s in gcs)
 
     def _service_plant(self) -> None:
-        for msg in self.plant.poll():
+        for msg in self.plant.receive():
             try:
                 self._on_plant_message(msg)
             except Exception:
@@ -253,7 +253,7 @@ class AutopilotService:
                 self._log_exception("plant message %s", msg.get_type())
 
     def _service_gcs(self) -> None:
-        for msg in self.gcs.poll(0.0):
+        for msg in self.gcs.receive():
             try:
                 self._on_gcs_message(msg)
             except Exception:
@@ -425,11 +425,17 @@ class AutopilotService:
         due = self.scheduler.due(self.sim_time_us)
         if mavlink.MAVLINK_MSG_ID_SYS_STATUS in due:
             self.refresh_counters()
-        for msg_id in due:
-            self.send_gcs(self.builder.build(msg_id))
-        if self.runner.changed:
-            self.runner.changed = False
-            self.send_gcs(self.builder.maneuver_status())
+        # The period's messages in one datagram: one sendto instead of one per stream, which at 100 Hz of
+        # three streams was the largest cost of a lockstep period.
+        try:
+            with self.gcs.batch():
+                for msg_id in due:
+                    self.send_gcs(self.builder.build(msg_id))
+                if self.runner.changed:
+                    self.runner.changed = False
+                    self.send_gcs(self.builder.maneuver_status())
+        except NoPeerError:
+            pass  # as in send_gcs: nobody to tell yet
 
     def refresh_counters(self) -> None:
         s = self.gcs.stats

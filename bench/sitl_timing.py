@@ -7,7 +7,9 @@ and NDIDO_FLIGHT_STATE at 100 Hz of sim time with MAV_CMD_SET_MESSAGE_INTERVAL.
 
 * lockstep, `--speed max`: the real-time factor (sim seconds per wall second, from the sim-time
   stamps of the ATTITUDE stream against this process's clock) over --sim-seconds, beside the 50x
-  target, and plant <-> autopilot exchanges per second (100 per sim second);
+  target, plant <-> autopilot exchanges per second (100 per sim second), and the CPU time each
+  child spent per exchange (from /proc, Linux): a figure that other load on the machine disturbs
+  far less than the wall-clock rate;
 * realtime, `--clock realtime --speed 1`: over --seconds (default 600, the issue's 10 minutes), the
   autopilot's own figures, parsed from its exit summary (its STATUSTEXT reports as a fallback):
   overruns, period jitter p50/p99/max, compute and sensor-to-actuator latency, each beside its
@@ -54,6 +56,7 @@ STARTUP_TIMEOUT_S = 300.0  # a cold numba cache compiles both children
 STOP_TIMEOUT_S = 20.0
 GCS_HEARTBEAT_S = 1.0
 RCVBUF_BYTES = 8 << 20
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 MAVLINK2_STX = 0xFD
 HEADER_LEN = 10  # MAVLink 2: STX len incompat compat seq sysid compid msgid[3]
 SIGNATURE_LEN = 13
@@ -173,11 +176,26 @@ class Sitl:
         argv += ["--gcs", f"udpout:127.0.0.1:{gcs_port}", "--log-dir", str(log_dir / "run"), *extra]
         with self.stdout_path.open("w") as out, (log_dir / "launcher.stderr").open("w") as err:
             self.proc = subprocess.Popen(argv, cwd=REPO, stdout=out, stderr=err, start_new_session=True)
+        self.pids: dict[str, int] = {}
+
+    def cpu_seconds(self) -> dict[str, float]:
+        """User + system CPU time of each child so far (Linux /proc; NaN where unreadable)."""
+        out = {}
+        for name, pid in self.pids.items():
+            try:
+                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                out[name] = (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+            except (OSError, IndexError, ValueError):
+                out[name] = float("nan")
+        return out
 
     def wait_started(self, timeout: float = STARTUP_TIMEOUT_S) -> None:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            if "ndido-sitl: autopilot" in self.stdout_path.read_text():
+            text = self.stdout_path.read_text()
+            pids = dict(re.findall(r"^ndido-sitl: (plant|autopilot) .*\(pid (\d+)\)", text, re.M))
+            if len(pids) == 2:
+                self.pids = {name: int(pid) for name, pid in pids.items()}
                 return
             if self.proc.poll() is not None:
                 raise RuntimeError(f"the launcher exited with {self.proc.returncode}: {self.stderr_tail()}")
@@ -215,6 +233,7 @@ class LockstepResult:
     ratio: float  # real_time_factor / target: >= 1 meets it
     attitude_coverage: float  # fraction of the periods whose ATTITUDE the GCS received
     gcs_datagrams_per_s: float
+    cpu_us_per_exchange: dict[str, float]  # plant, autopilot: CPU time (user + system) per exchange
     autopilot_summary: str
 
 
@@ -230,12 +249,14 @@ def run_lockstep(sim_seconds: float, sensors: str, tmp: Path) -> LockstepResult:
         datagrams0 = gcs.datagrams
         while not gcs.attitudes:
             gcs.pump(0.1)
+        cpu0 = sitl.cpu_seconds()
         t0_wall, t0_ms = gcs.attitudes[0]
         end_ms = t0_ms + round(sim_seconds * 1e3)
         deadline = time.monotonic() + max(120.0, 10.0 * sim_seconds)  # even at 0.1x real time
         while gcs.attitudes[-1][1] < end_ms and time.monotonic() < deadline:
             gcs.pump(0.05)
         t1_wall, t1_ms = gcs.attitudes[-1]
+        cpu1 = sitl.cpu_seconds()
         datagrams = gcs.datagrams - datagrams0
     finally:
         sitl.stop()
@@ -246,6 +267,8 @@ def run_lockstep(sim_seconds: float, sensors: str, tmp: Path) -> LockstepResult:
     periods = round(sim / CONTROL_PERIOD_S) + 1
     received = sum(1 for _, ms in gcs.attitudes if t0_ms <= ms <= t1_ms)
     summary = next((m.group(0) for m in _SUMMARY_PERIODS.finditer(sitl.autopilot_stdout())), "")
+    exchanges = max(1, periods - 1)
+    cpu = {name: 1e6 * (cpu1[name] - cpu0[name]) / exchanges for name in cpu0}
     return LockstepResult(
         sim_seconds=sim,
         wall_seconds=wall,
@@ -255,6 +278,7 @@ def run_lockstep(sim_seconds: float, sensors: str, tmp: Path) -> LockstepResult:
         ratio=rtf / TARGET_RTF,
         attitude_coverage=received / periods,
         gcs_datagrams_per_s=datagrams / wall if wall > 0 else float("nan"),
+        cpu_us_per_exchange=cpu,
         autopilot_summary=summary,
     )
 
@@ -334,6 +358,8 @@ def print_lockstep(r: LockstepResult) -> None:
         f"  real-time factor {r.real_time_factor:7.1f}x   target {r.target_rtf:g}x   ratio {r.ratio:.2f}  (>= 1 meets)"
     )
     print(f"  exchanges/s      {r.exchanges_per_s:7.0f}    target {r.target_rtf / CONTROL_PERIOD_S:.0f}")
+    cpu = ", ".join(f"{name} {us:.0f} us" for name, us in r.cpu_us_per_exchange.items())
+    print(f"  CPU per exchange: {cpu}")
     print(f"  GCS: {r.gcs_datagrams_per_s:.0f} datagrams/s, ATTITUDE coverage {r.attitude_coverage:.1%}")
     if r.autopilot_summary:
         print(f"  autopilot: {r.autopilot_summary}")

@@ -15,10 +15,17 @@ handled (each has a test in tests/test_mavlink_bridge_link.py):
   connects. Our tcpin accepts whenever poll() or accept() runs and the listener is ready; a new
   connection replaces the old one (the usual cause is the client restarting), and the accepted socket
   gets TCP_NODELAY (Nagle's algorithm plus delayed ACKs would hold small packets for up to ~40 ms,
-  which a lockstep SITL loop feels at once). We send with sendall (mavutil's tcpin uses send() on a
-  non-blocking socket and can silently drop the tail of a packet when the socket buffer is full).
+  which a lockstep SITL loop feels at once). A send always completes or fails within send_timeout
+  (mavutil's tcpin uses send() on a non-blocking socket and can silently drop the tail of a packet
+  when the socket buffer is full).
 - Sockets bind to 127.0.0.1 unless `allow_remote=True` is given: a SITL link exposed on every
   interface would accept commands from the network.
+
+Cost: the data sockets are non-blocking and reads and writes go straight to the kernel, one system
+call each (a Python socket with a timeout polls before every recv and send: twice the calls).
+`batch()` sends the packets of a tick together: one sendall (TCP) or one datagram (UDP, several
+packets, which every MAVLink receiver parses) and one tlog flush. Callers that wait on several links
+in one select use `sockets()` and then `receive()`, which reads without selecting again.
 
 Security: with `signing_key`, everything sent is signed and incoming packets are checked by
 mavlink_bridge.signing.SignatureVerifier (unsigned accepted only for HEARTBEAT and RADIO_STATUS);
@@ -27,10 +34,12 @@ rejected packets are counted and neither returned nor logged.
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import select
 import socket
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Literal
@@ -45,6 +54,9 @@ Address = tuple[str, int]
 
 _RECV_SIZE = 65536
 _MAX_READS_PER_POLL = 1024  # bound the drain so that a flood cannot keep poll() from returning
+# A UDP batch is cut into datagrams of at most this much (whole packets): a remote GCS then gets
+# datagrams that fit one Ethernet frame instead of IP fragments, any of which lost loses them all.
+_MAX_BATCH_DATAGRAM = 1400
 
 
 class LinkError(RuntimeError):
@@ -63,6 +75,7 @@ class LinkStats:
     unknown: int = 0  # well-framed packets of message IDs outside the dialect (dropped)
     rejected: int = 0  # failed signature verification (dropped)
     connections: int = 0  # tcpin: clients accepted
+    dropped_out: int = 0  # UDP datagrams the kernel refused (send buffer full): lost, as UDP may lose them
 
 
 def check_address(host: str, allow_remote: bool) -> str:
@@ -126,6 +139,7 @@ class Link:
         self._closed_reason: str | None = None
         self._sock: socket.socket | None = None  # the data socket (UDP, or the connected TCP stream)
         self._listener: socket.socket | None = None  # tcpin only
+        self._batch: list[bytes] | None = None  # packets held by batch()
         host = check_address(host, allow_remote)
         try:
             self._open(host, port, allow_remote, connect_timeout)
@@ -165,6 +179,7 @@ class Link:
     def _open(self, host: str, port: int, allow_remote: bool, connect_timeout: float) -> None:
         if self.kind in ("udpin", "udpout"):
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setblocking(False)  # reads follow a select; a full send buffer drops a datagram, never blocks
             self._sock = sock
             if self.kind == "udpin":
                 sock.bind((host, port))
@@ -187,7 +202,7 @@ class Link:
 
     def _attach_stream(self, sock: socket.socket, peer: Address) -> None:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.settimeout(self._send_timeout)  # reads only happen after select says ready
+        sock.setblocking(False)  # reads follow a select; _send_stream bounds a blocked send by send_timeout
         self._sock = sock
         self._peer = peer
         self._closed_reason = None
@@ -221,6 +236,23 @@ class Link:
     def has_peer(self) -> bool:
         return self._peer is not None and self._sock is not None
 
+    @property
+    def closed_reason(self) -> str | None:
+        """Why the data stream ended (a tcp/tcpin peer went away, or close()); None while it is up."""
+        return self._closed_reason
+
+    def sockets(self) -> list[socket.socket]:
+        """The sockets to wait on for reading (a tcpin's listener, then the data socket), for a caller that
+        selects over several links at once and then calls receive() on the ready ones."""
+        return [s for s in (self._listener, self._sock) if s is not None]
+
+    def set_receive_buffer(self, nbytes: int) -> None:
+        """SO_RCVBUF of the data socket (the kernel may cap it; Linux doubles it for bookkeeping). A receiver
+        of high-rate UDP telemetry that cannot always read at once needs room for its pauses."""
+        if self._sock is None:
+            raise LinkError("link is closed")
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
+
     # --- sending ------------------------------------------------------------------------------
 
     def send(self, msg: Any) -> None:
@@ -242,21 +274,85 @@ class Link:
         last = f"; last client: {self._closed_reason}" if self._closed_reason else ""
         raise NoPeerError(f"tcpin on {host}:{port}: no client connected (poll() or accept() accepts one){last}")
 
-    def _write(self, buf: bytes) -> None:
-        self._require_peer()
-        assert self._sock is not None and self._peer is not None
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[None]:
+        """Hold what is sent inside and send it together at the end: one write (a UDP batch is cut into
+        datagrams of whole packets within _MAX_BATCH_DATAGRAM bytes) and one tlog flush. Each packet is still
+        encoded, counted and recorded on its own. A NoPeerError for the held packets comes at the end.
+        Inside another batch, it joins that one."""
+        if self._batch is not None:
+            yield
+            return
+        self._batch = []
         try:
-            if self.kind in ("udpin", "udpout"):
-                self._sock.sendto(buf, self._peer)
-            else:
-                self._sock.sendall(buf)
-        except OSError as exc:
-            if self.kind in ("tcpin", "tcp"):
-                self._drop_stream(f"connection to {self._peer[0]}:{self._peer[1]} lost: {exc}")
-            raise NoPeerError(f"{self.kind}: send failed: {exc}") from None
+            yield
+        finally:
+            held, self._batch = self._batch, None
+            if held:
+                self._send_batch(held)
+
+    def _send_batch(self, packets: list[bytes]) -> None:
+        if self.kind in ("tcpin", "tcp"):
+            self._send_bytes(b"".join(packets))
+        else:
+            start, size = 0, 0
+            for i, packet in enumerate(packets):
+                if size + len(packet) > _MAX_BATCH_DATAGRAM and i > start:
+                    self._send_bytes(b"".join(packets[start:i]))
+                    start, size = i, 0
+                size += len(packet)
+            self._send_bytes(b"".join(packets[start:]))
+        self.stats.packets_out += len(packets)
+        if self.recorder is not None:
+            for packet in packets:
+                self.recorder.record(packet, flush=False)
+            self.recorder.flush()
+
+    def _write(self, buf: bytes) -> None:
+        if self._batch is not None:
+            self._batch.append(buf)
+            return
+        self._send_bytes(buf)
         self.stats.packets_out += 1
         if self.recorder is not None:
             self.recorder.record(buf)
+
+    def _send_bytes(self, buf: bytes) -> None:
+        self._require_peer()
+        sock, peer = self._sock, self._peer
+        assert sock is not None and peer is not None
+        try:
+            if self.kind in ("udpin", "udpout"):
+                try:
+                    sock.sendto(buf, peer)
+                except BlockingIOError:
+                    self.stats.dropped_out += 1  # a datagram lost here rather than the caller's loop stalled
+            else:
+                self._send_stream(sock, buf)
+        except OSError as exc:
+            if self.kind in ("tcpin", "tcp"):
+                self._drop_stream(f"connection to {peer[0]}:{peer[1]} lost: {exc}")
+            raise NoPeerError(f"{self.kind}: send failed: {exc}") from None
+
+    def _send_stream(self, sock: socket.socket, buf: bytes) -> None:
+        """All of buf on the non-blocking stream, waiting for room at most send_timeout (then TimeoutError)."""
+        try:
+            sent = sock.send(buf)  # nearly always all of it: a loopback socket buffer holds many ticks
+        except BlockingIOError:
+            sent = 0
+        if sent == len(buf):
+            return
+        view = memoryview(buf)[sent:]
+        deadline = time.monotonic() + self._send_timeout
+        while view:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                raise TimeoutError(f"the peer took nothing for {self._send_timeout:g} s")
+            select.select([], [sock], [], remaining)
+            try:
+                view = view[sock.send(view) :]
+            except BlockingIOError:
+                continue
 
     # --- receiving ----------------------------------------------------------------------------
 
@@ -277,7 +373,7 @@ class Link:
         (after draining everything already readable), or [] when the timeout passes."""
         deadline = time.monotonic() + max(0.0, timeout)
         while True:
-            sockets = [s for s in (self._listener, self._sock) if s is not None]
+            sockets = self.sockets()
             if not sockets:  # closed: still honour the timeout, so a caller's poll loop does not spin
                 time.sleep(max(0.0, deadline - time.monotonic()))
                 return []
@@ -290,6 +386,15 @@ class Link:
                 messages = self._drain()
             if messages or time.monotonic() >= deadline:
                 return messages
+
+    def receive(self) -> list[Any]:
+        """Every message readable now, without waiting: for a caller whose own select over sockets() found
+        this link ready (poll(0) would select once more). A tcpin accepts a waiting client first."""
+        if self._listener is not None:
+            ready, _, _ = select.select([self._listener], [], [], 0.0)
+            if ready:
+                self._accept_one()
+        return self._drain() if self._sock is not None else []
 
     def _accept_one(self) -> None:
         assert self._listener is not None
@@ -305,19 +410,17 @@ class Link:
     def _drain(self) -> list[Any]:
         """Read everything ready on the data socket (not blocking) and parse all of it."""
         messages: list[Any] = []
+        stream = self.kind in ("tcpin", "tcp")
         for _ in range(_MAX_READS_PER_POLL):
             sock = self._sock
             if sock is None:
                 break
-            ready, _, _ = select.select([sock], [], [], 0.0)
-            if not ready:
-                break
             try:
-                if self.kind in ("udpin", "udpout"):
-                    data, addr = sock.recvfrom(_RECV_SIZE)
-                else:
+                if stream:
                     data, addr = sock.recv(_RECV_SIZE), self._peer
-            except (BlockingIOError, TimeoutError):
+                else:
+                    data, addr = sock.recvfrom(_RECV_SIZE)
+            except BlockingIOError:
                 break
             except OSError as exc:
                 if self.kind in ("tcpin", "tcp"):
@@ -341,6 +444,10 @@ class Link:
                 self.stats.bad_data += 1
                 self._parser = self._new_parser()
             messages.extend(accepted)
+            if stream and 0 < len(data) < _RECV_SIZE:
+                break  # the kernel handed over all it had: another recv would only say so (a system call)
+        if messages and self.recorder is not None:
+            self.recorder.flush()
         return messages
 
     def _parse(self, data: bytes) -> list[Any]:
@@ -363,7 +470,7 @@ class Link:
             return
         self.stats.packets_in += 1
         if self.recorder is not None:
-            self.recorder.record(msg.get_msgbuf())
+            self.recorder.record(msg.get_msgbuf(), flush=False)  # flushed once per drain
         out.append(msg)
 
     # --- teardown -----------------------------------------------------------------------------

@@ -72,8 +72,11 @@ class TlogRecorder:
         self.skipped_setup_signing = 0
         self.skipped_unknown_signed = 0
 
-    def record(self, packet: bytes, timestamp_us: int | None = None) -> bool:
-        """Write one raw packet (as sent or as received). Returns False if it was withheld."""
+    def record(self, packet: bytes, timestamp_us: int | None = None, *, flush: bool = True) -> bool:
+        """Write one raw packet (as sent or as received). Returns False if it was withheld.
+
+        flush=False leaves it buffered until flush() (a link recording a batch of packets flushes once
+        per batch: one write per tick instead of one per packet, and still only whole records)."""
         if self._file is None:
             raise ValueError(f"{self.path}: recorder is closed")
         if packet_msgid(packet) == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:
@@ -87,9 +90,14 @@ class TlogRecorder:
         # Timestamp and packet in one write, then flush: a follower (mavlogdump -f) reading the file while
         # it grows then never waits on a timestamp whose packet is still in our buffer.
         self._file.write(struct.pack(">Q", t_us) + stripped)
-        self._file.flush()
+        if flush:
+            self._file.flush()
         self.records += 1
         return True
+
+    def flush(self) -> None:
+        if self._file is not None:
+            self._file.flush()
 
     def close(self) -> None:
         if self._file is not None:

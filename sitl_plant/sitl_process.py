@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import socket
 import sys
 import time
 import traceback
@@ -384,37 +383,6 @@ class Plant:
 # --- process plumbing -----------------------------------------------------------------------------
 
 
-class PlantLink(Link):
-    """The tcpin Link plus what the plant needs of its stream: corking, and why a client went away.
-
-    A tick is three packets. Sent one by one with TCP_NODELAY they leave as three segments, and the
-    autopilot wakes up (and parses) up to three times per tick; corked they leave as one segment, each
-    packet still sent and recorded in the tlog on its own by Link.send. Measured against a minimal
-    autopilot at --speed max: ~3300 ticks/s uncorked, ~5600 corked. (TCP_CORK is Linux's; elsewhere
-    the packets go out uncorked.)
-    """
-
-    def cork(self) -> None:
-        self._set_cork(1)
-
-    def uncork(self) -> None:
-        self._set_cork(0)  # flushes the held segment at once
-
-    def _set_cork(self, value: int) -> None:
-        sock = self._sock  # None after a failed send dropped the stream
-        if sock is not None and _TCP_CORK is not None:
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.IPPROTO_TCP, _TCP_CORK, value)
-
-    @property
-    def closed_reason(self) -> str:
-        """Why the last client's stream ended (Link shows it only inside NoPeerError messages)."""
-        return self._closed_reason or "connection closed"
-
-
-_TCP_CORK: int | None = getattr(socket, "TCP_CORK", None)
-
-
 class EventLog:
     """Plant events: one line each on stderr and, with --log-dir, in plant.log (flushed per line)."""
 
@@ -453,7 +421,7 @@ class PlantServer:
     def __init__(
         self,
         plant: Plant,
-        link: PlantLink,
+        link: Link,
         log: EventLog,
         stop: StopFlag,
         *,
@@ -538,7 +506,7 @@ class PlantServer:
         if link.has_peer:
             return True
         if self._client is not None:
-            self._on_disconnect(link.closed_reason)
+            self._on_disconnect(link.closed_reason or "connection closed")
             if self.exit_on_disconnect:
                 return False
         link.accept(POLL_S)
@@ -585,15 +553,15 @@ class PlantServer:
         sensor.abs_pressure, sensor.diff_pressure = f[F_ABS_PRESSURE], f[F_DIFF_PRESSURE]
         sensor.pressure_alt, sensor.temperature = f[F_PRESSURE_ALT], f[F_TEMPERATURE]
         link = self.link
-        link.cork()
         try:
-            link.send(vane)
-            link.send(state)
-            link.send(sensor)  # last: the tick the autopilot answers
+            # One batch, one sendall: the tick reaches the autopilot in one segment, so it wakes and parses
+            # once per tick, with one system call here instead of one per packet.
+            with link.batch():
+                link.send(vane)
+                link.send(state)
+                link.send(sensor)  # last: the tick the autopilot answers
         except NoPeerError:
             return  # the connection went; _connected() reports it, and the next client gets this tick
-        finally:
-            link.uncork()
         self._tick_sent = True
         self.ticks_sent += 1
 
@@ -775,11 +743,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_ERROR
         log_path = args.log_dir / "plant.log"
     log = EventLog(log_path)
-    link: PlantLink | None = None
+    link: Link | None = None
     try:
         try:
             # Bind before the slow part (trim, compiled code): a port in use fails at once.
-            link = PlantLink.tcpin(
+            link = Link.tcpin(
                 args.port,
                 host,
                 source_system=PLANT_SYSTEM,

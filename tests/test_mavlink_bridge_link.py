@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import select
 import socket
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -182,10 +184,11 @@ def test_tcpin_plant_style_server_sends_first(tcp_server: Link) -> None:
         tcp_server.send(_vane())
     with Link.tcp(LOOPBACK, tcp_server.local_address[1], **AUTOPILOT) as client:
         assert tcp_server.accept(2.0)
-        accepted = tcp_server._sock
-        assert accepted is not None
+        listener, accepted = tcp_server.sockets()  # a tcpin's listener, then its data socket
+        assert accepted is not listener
         assert accepted.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
-        assert client._sock is not None and client._sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+        (stream,) = client.sockets()
+        assert stream.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
         for t in range(3):
             tcp_server.send(_vane(t))  # the server talks first
         got = poll_until(client, lambda g: len(g) >= 3)
@@ -293,3 +296,74 @@ def test_signed_link_accepts_signed_and_rejects_unsigned(raw_udp: socket.socket)
             intruder.send(_observer(2))
             assert poll_until(server, bool, timeout=0.3) == []
             assert server.stats.rejected == 2
+
+
+# --- the public surface a caller with its own select loop uses -------------------------------------
+
+
+def test_udp_batch_is_one_datagram_of_whole_packets(raw_udp: socket.socket, tmp_path: Path) -> None:
+    from mavlink_bridge.tlog import TlogRecorder
+
+    with (
+        TlogRecorder(tmp_path / "out.tlog") as rec,
+        Link.udpout(LOOPBACK, raw_udp.getsockname()[1], recorder=rec, **GCS) as link,
+    ):
+        with link.batch():
+            link.send(_vane(1))
+            link.send(_observer(2))
+            with link.batch():  # a nested batch joins the outer one
+                link.send(_heartbeat())
+            raw_udp.settimeout(0.0)
+            with pytest.raises(BlockingIOError):
+                raw_udp.recv(65536)  # nothing left yet: held until the batch ends
+        raw_udp.settimeout(2.0)
+        datagram = raw_udp.recv(65536)
+        assert link.stats.packets_out == 3 and rec.records == 3
+    parsed = mavlink.MAVLink(None, 0, 0).parse_buffer(datagram)
+    assert [m.get_type() for m in parsed] == ["NDIDO_VANE_ANGLES", "NDIDO_OBSERVER", "HEARTBEAT"]
+    assert [m.get_seq() for m in parsed] == [0, 1, 2]  # each still encoded on its own
+
+
+def test_large_udp_batch_is_cut_at_packet_boundaries(raw_udp: socket.socket) -> None:
+    raw_udp.settimeout(2.0)
+    with Link.udpout(LOOPBACK, raw_udp.getsockname()[1], **GCS) as link:
+        with link.batch():
+            for t in range(100):
+                link.send(_vane(t))
+        datagrams = []
+        while sum(len(mavlink.MAVLink(None, 0, 0).parse_buffer(d) or []) for d in datagrams) < 100:
+            datagrams.append(raw_udp.recv(65536))
+    assert len(datagrams) > 1 and all(len(d) <= 1400 for d in datagrams)
+    times = [m.time_usec for d in datagrams for m in mavlink.MAVLink(None, 0, 0).parse_buffer(d)]
+    assert times == list(range(100))  # every datagram parses on its own: no packet was split
+
+
+def test_tcp_batch_and_receive_after_the_callers_own_select(tcp_server: Link) -> None:
+    with Link.tcp(LOOPBACK, tcp_server.local_address[1], **AUTOPILOT) as client:
+        assert tcp_server.accept(2.0)
+        with tcp_server.batch():
+            for t in range(3):
+                tcp_server.send(_vane(t))
+        ready, _, _ = select.select(client.sockets(), [], [], 2.0)
+        assert ready
+        got = client.receive()  # reads without waiting again
+        while len(got) < 3:  # one segment in practice; TCP does not promise it
+            got += client.poll(1.0)
+        assert [m.time_usec for m in got] == [0, 1, 2]
+        assert client.receive() == []  # nothing more: returns at once
+
+
+def test_set_receive_buffer_and_closed_reason(udp_pair: tuple[Link, Link], tcp_server: Link) -> None:
+    server, _ = udp_pair
+    server.set_receive_buffer(1 << 20)
+    (sock,) = server.sockets()
+    assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= 1 << 20
+    with Link.tcp(LOOPBACK, tcp_server.local_address[1], **AUTOPILOT):
+        assert tcp_server.accept(2.0)
+        assert tcp_server.closed_reason is None
+    poll_until(tcp_server, lambda g: not tcp_server.has_peer)
+    assert tcp_server.closed_reason == "connection closed by peer"
+    server.close()
+    assert server.sockets() == []
+    with pytest.raises(LinkError, match="closed"):
+        server.set_receive_buffer(1 << 20)

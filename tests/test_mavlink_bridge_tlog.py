@@ -202,3 +202,15 @@ def test_plain_mavlogdump_with_common_decodes_only_standard_messages(tmp_path: P
     )
     assert proc.returncode == 0, proc.stderr
     assert "HEARTBEAT {" in proc.stdout and "UNKNOWN_53405" in proc.stdout
+
+
+def test_deferred_flush_writes_whole_records_at_flush(tmp_path: Path) -> None:
+    """A link records a batch with flush=False and flushes once: a reader then sees every record whole."""
+    path = tmp_path / "b.tlog"
+    enc = mavlink.MAVLink(None, 1, 1)
+    packets = [_vane(t).pack(enc) for t in range(3)]
+    with TlogRecorder(path, clock_us=lambda: 7) as rec:
+        for p in packets:
+            assert rec.record(p, flush=False)
+        rec.flush()
+        assert _read_records(path) == [(7, p) for p in packets]

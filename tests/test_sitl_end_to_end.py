@@ -13,7 +13,6 @@ import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -55,7 +54,7 @@ class Gcs:
         self.link = Link.udpin(0, **GCS_IDS)
         # 100 Hz of several streams at --speed max is ~10 k datagrams/s: a big receive buffer keeps a
         # test process that is busy (pytest -n 2 on two cores) from dropping them.
-        self.link._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+        self.link.set_receive_buffer(8 << 20)
         self.port = self.link.local_address[1]
         self._next_heartbeat = 0.0
         self.seen: list[Any] = []
