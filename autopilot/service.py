@@ -28,6 +28,7 @@ The modules, one responsibility each:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import select
@@ -81,6 +82,11 @@ EXIT_BAD_INPUT = 2
 HEARTBEAT_PERIOD_S = 1.0
 IDLE_WAIT_S = 0.01  # longest select wait: bounds the latency of wall-clock housekeeping
 LOCKSTEP_FRESH_S = 1.0  # lockstep: plant data older than this is reported as absent (a paused plant)
+# Lockstep: a period's telemetry may wait this long (wall clock) for the next periods' to share its datagram.
+# At --speed max that is several periods per sendto instead of one; at --speed 1 it delays each by 2 ms.
+# Realtime sends every period's at once: a later flush would be one more wake-up inside the timed loop.
+TELEMETRY_LINGER_S = 0.002
+TLOG_FLUSH_S = 0.05  # the tlog is written to disk at most this often (a flush per period cost a system call)
 
 log = logging.getLogger("ndido.autopilot")
 
@@ -212,12 +218,18 @@ class AutopilotService:
             wait = IDLE_WAIT_S
             if self.realtime:
                 wait = min(wait, max(0.0, deadline - now))
+            held = self.gcs.held_deadline
+            if held is not None:
+                wait = min(wait, max(0.0, held - now))
             plant_ready, gcs_ready = self._wait(wait)
             if plant_ready:
                 self._service_plant()
             if gcs_ready:
                 self._service_gcs()
             now = time.monotonic()
+            held = self.gcs.held_deadline
+            if held is not None and now >= held:
+                self._flush_telemetry()
             if self.realtime and now >= deadline:
                 deadline = self._realtime_tick(now, deadline)
             if now >= next_heartbeat:
@@ -426,16 +438,20 @@ class AutopilotService:
         if mavlink.MAVLINK_MSG_ID_SYS_STATUS in due:
             self.refresh_counters()
         # The period's messages in one datagram: one sendto instead of one per stream, which at 100 Hz of
-        # three streams was the largest cost of a lockstep period.
-        try:
-            with self.gcs.batch():
-                for msg_id in due:
-                    self.send_gcs(self.builder.build(msg_id))
-                if self.runner.changed:
-                    self.runner.changed = False
-                    self.send_gcs(self.builder.maneuver_status())
-        except NoPeerError:
-            pass  # as in send_gcs: nobody to tell yet
+        # three streams was the largest cost of a lockstep period (and in lockstep, several periods' at once).
+        with (
+            contextlib.suppress(NoPeerError),  # as in send_gcs: nobody to tell yet
+            self.gcs.batch(linger_s=0.0 if self.realtime else TELEMETRY_LINGER_S),
+        ):
+            for msg_id in due:
+                self.send_gcs(self.builder.build(msg_id))
+            if self.runner.changed:
+                self.runner.changed = False
+                self.send_gcs(self.builder.maneuver_status())
+
+    def _flush_telemetry(self) -> None:
+        with contextlib.suppress(NoPeerError):  # as in send_gcs: nobody to tell yet
+            self.gcs.flush_held()
 
     def refresh_counters(self) -> None:
         s = self.gcs.stats
@@ -625,7 +641,7 @@ def main(argv: list[str] | None = None) -> int:
         startup_trim = config.trim(config.default)
         key = load_key(options.signing_key_file) if options.signing_key_file else None
         if log_dir is not None:
-            recorder = TlogRecorder(log_dir / f"gcs-{stamp}.tlog")
+            recorder = TlogRecorder(log_dir / f"gcs-{stamp}.tlog", max_flush_delay_s=TLOG_FLUSH_S)
         gcs = Link.open(
             options.gcs,
             source_system=AUTOPILOT_SYSTEM,

@@ -139,7 +139,10 @@ class Link:
         self._closed_reason: str | None = None
         self._sock: socket.socket | None = None  # the data socket (UDP, or the connected TCP stream)
         self._listener: socket.socket | None = None  # tcpin only
-        self._batch: list[bytes] | None = None  # packets held by batch()
+        self._batching = False  # inside batch(): packets go to _held
+        self._held: list[bytes] = []  # packets not sent yet (a batch, or lingering batches)
+        self._held_bytes = 0
+        self._held_deadline: float | None = None  # lingering packets must go by then (monotonic)
         host = check_address(host, allow_remote)
         try:
             self._open(host, port, allow_remote, connect_timeout)
@@ -275,21 +278,46 @@ class Link:
         raise NoPeerError(f"tcpin on {host}:{port}: no client connected (poll() or accept() accepts one){last}")
 
     @contextlib.contextmanager
-    def batch(self) -> Iterator[None]:
+    def batch(self, linger_s: float = 0.0) -> Iterator[None]:
         """Hold what is sent inside and send it together at the end: one write (a UDP batch is cut into
         datagrams of whole packets within _MAX_BATCH_DATAGRAM bytes) and one tlog flush. Each packet is still
-        encoded, counted and recorded on its own. A NoPeerError for the held packets comes at the end.
-        Inside another batch, it joins that one."""
-        if self._batch is not None:
+        encoded, counted and recorded (when sent) on its own. A NoPeerError for the held packets comes at the
+        end. Inside another batch, it joins that one.
+
+        linger_s > 0 lets the batch wait for later ones, up to linger_s after the first held packet or until
+        a datagram's worth is held: a vehicle running many times faster than real time then sends its
+        telemetry a few periods per datagram. The caller sends what is due with flush_held() once
+        held_deadline has passed; any send outside a lingering batch sends the held packets first, in order."""
+        if self._batching:
             yield
             return
-        self._batch = []
+        self._batching = True
         try:
             yield
         finally:
-            held, self._batch = self._batch, None
-            if held:
-                self._send_batch(held)
+            self._batching = False
+            if self._held and (
+                linger_s <= 0.0 or self._held_bytes >= _MAX_BATCH_DATAGRAM or self._linger_over(linger_s)
+            ):
+                self.flush_held()
+
+    def _linger_over(self, linger_s: float) -> bool:
+        now = time.monotonic()
+        if self._held_deadline is None:
+            self._held_deadline = now + linger_s
+        return now >= self._held_deadline
+
+    @property
+    def held_deadline(self) -> float | None:
+        """When the packets lingering from batch(linger_s=...) must be sent (time.monotonic()); None if none."""
+        return self._held_deadline if self._held else None
+
+    def flush_held(self) -> None:
+        """Send every held packet now (NoPeerError if there is nobody to send them to: they are dropped)."""
+        packets = self._held
+        self._held, self._held_bytes, self._held_deadline = [], 0, None
+        if packets:
+            self._send_batch(packets)
 
     def _send_batch(self, packets: list[bytes]) -> None:
         if self.kind in ("tcpin", "tcp"):
@@ -309,8 +337,13 @@ class Link:
             self.recorder.flush()
 
     def _write(self, buf: bytes) -> None:
-        if self._batch is not None:
-            self._batch.append(buf)
+        if self._batching:
+            self._held.append(buf)
+            self._held_bytes += len(buf)
+            return
+        if self._held:  # lingering packets go first: the peer sees everything in the order it was sent
+            self._held.append(buf)
+            self.flush_held()
             return
         self._send_bytes(buf)
         self.stats.packets_out += 1
@@ -483,6 +516,9 @@ class Link:
         self._closed_reason = reason
 
     def close(self) -> None:
+        if self._held:
+            with contextlib.suppress(NoPeerError):
+                self.flush_held()  # lingering telemetry is sent, not lost, by a clean close
         for sock in (self._sock, self._listener):
             if sock is not None:
                 sock.close()

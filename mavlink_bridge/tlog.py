@@ -16,6 +16,7 @@ Every record is flushed as it is written, so a crash loses at most the packet be
 
 from __future__ import annotations
 
+import math
 import struct
 import time
 from collections.abc import Callable
@@ -64,9 +65,21 @@ def strip_signature(packet: bytes) -> bytes | None:
 class TlogRecorder:
     """Append packets, either direction, to a .tlog file; use as a context manager or close()."""
 
-    def __init__(self, path: str | Path, clock_us: Callable[[], int] = _unix_us, append: bool = False) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        clock_us: Callable[[], int] = _unix_us,
+        append: bool = False,
+        max_flush_delay_s: float = 0.0,
+    ) -> None:
+        """max_flush_delay_s > 0: a flush that comes sooner than that after the previous one is put off to the
+        next record or flush after it (or close). A SITL at thousands of packets per second then writes the
+        file a few dozen times a second rather than per packet, and a follower sees every record whole,
+        at most that late while traffic flows. 0 (the default) flushes every time."""
         self.path = Path(path)
         self._clock_us = clock_us
+        self._max_flush_delay_s = max_flush_delay_s
+        self._last_flush = -math.inf
         self._file: BinaryIO | None = open(self.path, "ab" if append else "wb")  # noqa: SIM115 - closed in close()
         self.records = 0
         self.skipped_setup_signing = 0
@@ -90,14 +103,20 @@ class TlogRecorder:
         # Timestamp and packet in one write, then flush: a follower (mavlogdump -f) reading the file while
         # it grows then never waits on a timestamp whose packet is still in our buffer.
         self._file.write(struct.pack(">Q", t_us) + stripped)
-        if flush:
-            self._file.flush()
         self.records += 1
+        if flush:
+            self.flush()
         return True
 
     def flush(self) -> None:
-        if self._file is not None:
-            self._file.flush()
+        if self._file is None:
+            return
+        if self._max_flush_delay_s > 0.0:
+            now = time.monotonic()
+            if now - self._last_flush < self._max_flush_delay_s:
+                return
+            self._last_flush = now
+        self._file.flush()
 
     def close(self) -> None:
         if self._file is not None:

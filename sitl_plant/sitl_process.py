@@ -103,6 +103,7 @@ POLL_S = 0.05  # longest wait between checks of the stop flag and the connection
 REBASE_LAG_S = 0.2  # pacing: when this far behind the wall-clock schedule, restart it instead of bursting
 NOISE_CHUNK = 4096  # sensor-noise rows drawn at a time (row-major draws: chunking gives the same stream)
 STATUSTEXT_LEN = 50
+TLOG_FLUSH_S = 0.05  # plant.tlog reaches the disk at most this often: a flush per tick cost a system call
 
 # Float wire values (wire_f), already in MAVLink units.
 F_VANE_ALPHA = 0
@@ -737,7 +738,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.log_dir is not None:
         try:
             args.log_dir.mkdir(parents=True, exist_ok=True)
-            recorder = TlogRecorder(args.log_dir / "plant.tlog")
+            recorder = TlogRecorder(args.log_dir / "plant.tlog", max_flush_delay_s=TLOG_FLUSH_S)
         except OSError as exc:
             print(f"{PROG}: cannot write to --log-dir {args.log_dir}: {exc}", file=sys.stderr)
             return EXIT_ERROR

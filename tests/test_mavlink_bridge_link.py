@@ -367,3 +367,26 @@ def test_set_receive_buffer_and_closed_reason(udp_pair: tuple[Link, Link], tcp_s
     assert server.sockets() == []
     with pytest.raises(LinkError, match="closed"):
         server.set_receive_buffer(1 << 20)
+
+
+def test_lingering_batches_share_a_datagram_and_keep_their_order(raw_udp: socket.socket) -> None:
+    raw_udp.settimeout(0.0)
+    with Link.udpout(LOOPBACK, raw_udp.getsockname()[1], **GCS) as link:
+        assert link.held_deadline is None
+        before = time.monotonic()
+        for t in range(2):
+            with link.batch(linger_s=60.0):  # two periods' telemetry, held for the next
+                link.send(_vane(t))
+        assert link.held_deadline is not None and link.held_deadline >= before + 60.0
+        with pytest.raises(BlockingIOError):
+            raw_udp.recv(65536)
+        link.send(_heartbeat())  # a send outside the batches goes after the held packets, in one datagram
+        raw_udp.settimeout(2.0)
+        first = mavlink.MAVLink(None, 0, 0).parse_buffer(raw_udp.recv(65536))
+        assert [m.get_type() for m in first] == ["NDIDO_VANE_ANGLES", "NDIDO_VANE_ANGLES", "HEARTBEAT"]
+        assert link.held_deadline is None
+        with link.batch(linger_s=60.0):
+            link.send(_vane(5))
+        link.flush_held()  # the caller's deadline came
+        (last,) = mavlink.MAVLink(None, 0, 0).parse_buffer(raw_udp.recv(65536))
+        assert last.time_usec == 5 and link.stats.packets_out == 4

@@ -214,3 +214,15 @@ def test_deferred_flush_writes_whole_records_at_flush(tmp_path: Path) -> None:
             assert rec.record(p, flush=False)
         rec.flush()
         assert _read_records(path) == [(7, p) for p in packets]
+
+
+def test_max_flush_delay_puts_off_flushes_until_close(tmp_path: Path) -> None:
+    path = tmp_path / "c.tlog"
+    p = _vane(1).pack(mavlink.MAVLink(None, 1, 1))
+    with TlogRecorder(path, clock_us=lambda: 9, max_flush_delay_s=60.0) as rec:
+        rec.record(p)  # the first flush is never put off
+        assert _read_records(path) == [(9, p)]
+        rec.record(p)
+        rec.flush()  # within 60 s of the last: put off
+        assert _read_records(path) == [(9, p)]
+    assert _read_records(path) == [(9, p), (9, p)]  # close writes the rest
