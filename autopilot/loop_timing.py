@@ -11,9 +11,26 @@ report covers the samples since the previous report.
 
 from __future__ import annotations
 
+import math
 from array import array
 
 import numpy as np
+
+# The realtime timer's phase follows the sensor samples: a step starts SAMPLE_OFFSET_S after the plant's
+# sample arrived, as a flight computer syncs its loop to its IMU's data-ready, instead of anywhere in the
+# 10 ms between two samples (a uniform 0-10 ms latency). The period stays the timer's own 10 ms; each
+# step moves the phase by PHASE_GAIN of its error, at most PHASE_SLEW_S (0.5% of a period).
+SAMPLE_OFFSET_S = 0.001  # room for the plant's own timer to be late without the step missing its sample
+PHASE_GAIN = 0.05
+PHASE_SLEW_S = 0.00005
+
+
+def phase_correction(next_deadline: float, arrival: float, period: float) -> float:
+    """The shift (s) to add to next_deadline to bring it towards arrival + SAMPLE_OFFSET_S, modulo the period."""
+    if not math.isfinite(arrival):
+        return 0.0
+    error = (next_deadline - arrival - SAMPLE_OFFSET_S + period / 2) % period - period / 2
+    return -max(-PHASE_SLEW_S, min(PHASE_SLEW_S, PHASE_GAIN * error))
 
 
 class Series:

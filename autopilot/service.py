@@ -56,7 +56,7 @@ from autopilot.envelope import Envelope
 from autopilot.failsafe import FailsafeMonitor
 from autopilot.flight_control import FlightControl
 from autopilot.gcs_messages import GcsMessages
-from autopilot.loop_timing import LoopTiming
+from autopilot.loop_timing import LoopTiming, phase_correction
 from autopilot.maneuver import DIVERGENCE_RATE_RAD_S, ManeuverRunner
 from autopilot.maneuver_upload import UploadAssembler
 from autopilot.mavlink_util import AUTOPILOT_COMPONENT, AUTOPILOT_SYSTEM, statustext_messages
@@ -74,6 +74,7 @@ from mavlink_bridge.signing import SigningError, load_key
 from mavlink_bridge.tlog import TlogRecorder
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, VehicleError
 from sitl_plant.cli_arguments import finite_number
+from sitl_plant.realtime import GarbageSchedule, spin_until, use_realtime_scheduling, wait_timeout
 from sitl_plant.sensors import S_GYRO
 from sitl_plant.trim import Trim, TrimError
 
@@ -132,6 +133,7 @@ class AutopilotService:
         self.resets = ResetSequencer()
         self.failsafe = FailsafeMonitor(self.realtime)
         self.timing = LoopTiming()
+        self.garbage = GarbageSchedule()
         self.plant = PlantLink(options.plant, options.allow_remote)
         self.scheduler = TelemetryScheduler()
         self.builder = TelemetryBuilder(self)
@@ -217,7 +219,7 @@ class AutopilotService:
                 self._on_plant_connected()
             wait = IDLE_WAIT_S
             if self.realtime:
-                wait = min(wait, max(0.0, deadline - now))
+                wait = wait_timeout(deadline, now, wait)  # wakes just before the deadline, to spin the rest
             held = self.gcs.held_deadline
             if held is not None:
                 wait = min(wait, max(0.0, held - now))
@@ -230,8 +232,11 @@ class AutopilotService:
             held = self.gcs.held_deadline
             if held is not None and now >= held:
                 self._flush_telemetry()
-            if self.realtime and now >= deadline:
-                deadline = self._realtime_tick(now, deadline)
+            if self.realtime:
+                now = spin_until(deadline)  # returns at once unless the deadline is within the spin margin
+                if now >= deadline:
+                    deadline = self._realtime_tick(now, deadline)
+                    self.garbage.collect()  # the idle point: the next sample is most of a period away
             if now >= next_heartbeat:
                 next_heartbeat = max(next_heartbeat + HEARTBEAT_PERIOD_S, now)
                 self._heartbeat(now)
@@ -382,6 +387,8 @@ class AutopilotService:
         self._last_tick_wall = time.monotonic()
         self._stream_telemetry()  # stamped with the period's start: the time of the sensor sample it flew on
         self.sim_time_us += CONTROL_PERIOD_US
+        if not self.realtime:
+            self.garbage.collect()  # the plant integrates meanwhile
         return self.last_compute_s
 
     def _reinitialize(self, trim: Trim) -> None:
@@ -481,6 +488,8 @@ class AutopilotService:
         latency = time.monotonic() - self.state.arrival if fresh_data else None
         self._last_used_seq = self.state.seq
         self.timing.record(lateness, compute, latency, overrun)
+        if fresh_data:
+            next_deadline += phase_correction(next_deadline, self.state.arrival, CONTROL_PERIOD_S)
         return next_deadline
 
     def _recover_plant(self) -> None:
@@ -659,15 +668,18 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, service.stop)  # before the warm-up: a stop during it still exits cleanly
     signal.signal(signal.SIGINT, service.stop)
     service.warm_up()  # compile or load the numba cache before the plant's first tick waits on it
+    service.garbage.freeze()  # no collector pause in the loop: it collects at its idle point instead
+    scheduling = use_realtime_scheduling() if options.realtime else "normal priority (lockstep)"
     print(f"{PROG}: plant {options.plant}, gcs {options.gcs}", flush=True)
     log.info(
-        "vehicle %s%s, trim %s (alpha %.3f deg, thrust %.1f N), clock %s, law %s, signing %s, GCS socket %s:%d%s",
+        "vehicle %s%s, trim %s (alpha %.3f deg, thrust %.1f N), clock %s (%s), law %s, signing %s, GCS socket %s:%d%s",
         config.name,
         " (rig)" if config.rig else "",
         config.default.describe(config.rig),
         math.degrees(startup_trim.alpha_rad),
         startup_trim.thrust_n,
         options.clock,
+        scheduling,
         options.law,
         "on" if key else "off",
         *gcs.local_address,

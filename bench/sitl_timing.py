@@ -13,7 +13,10 @@ and NDIDO_FLIGHT_STATE at 100 Hz of sim time with MAV_CMD_SET_MESSAGE_INTERVAL.
 * realtime, `--clock realtime --speed 1`: over --seconds (default 600, the issue's 10 minutes), the
   autopilot's own figures, parsed from its exit summary (its STATUSTEXT reports as a fallback):
   overruns, period jitter p50/p99/max, compute and sensor-to-actuator latency, each beside its
-  target (0 overruns, jitter p99 0.5 ms, compute p99 0.5 ms, latency p99 2 ms).
+  target (0 overruns, jitter p99 0.5 ms, compute p99 0.5 ms, latency p99 2 ms). Beside them, the
+  machine's floor: a bare 100 Hz loop in this process (no sockets, ~0.1 ms of work per period, the
+  autopilot's sleep-then-spin wait) run just before, whose lateness no SITL code can beat. On a VM
+  whose virtual CPUs the host stops now and then, that floor, not the SITL, sets the p99.
 
 The GCS reads every datagram but decodes only the few it needs (the ATTITUDE timestamp from its raw
 payload, COMMAND_ACK, STATUSTEXT): on a 2-core machine a GCS that decoded 15 k messages/s would
@@ -24,6 +27,7 @@ or fails. Run: `.venv/bin/python bench/sitl_timing.py [--seconds 30] [--json]`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -302,6 +306,7 @@ class RealtimeResult:
     overruns: int
     source: str  # "exit summary" or "statustext"
     series: dict[str, Series] = field(default_factory=dict)
+    machine_floor: dict[str, float] = field(default_factory=dict)  # bare_loop_floor's figures
 
 
 def parse_timing(lines: list[str]) -> tuple[int, int, dict[str, tuple[float, float, float]]] | None:
@@ -318,7 +323,8 @@ def parse_timing(lines: list[str]) -> tuple[int, int, dict[str, tuple[float, flo
     return steps[0], steps[1], series
 
 
-def run_realtime(seconds: float, sensors: str, tmp: Path) -> RealtimeResult:
+def run_realtime(seconds: float, sensors: str, tmp: Path, floor_seconds: float) -> RealtimeResult:
+    floor = bare_loop_floor(floor_seconds) if floor_seconds > 0 else {}
     gcs = BenchGcs()
     sitl = Sitl(gcs.port, tmp, ["--clock", "realtime", "--speed", "1", "--sensors", sensors])
     try:
@@ -341,12 +347,45 @@ def run_realtime(seconds: float, sensors: str, tmp: Path) -> RealtimeResult:
     if parsed is None:
         raise RuntimeError(f"no timing figures from the autopilot: {sitl.stderr_tail()}")
     steps, overruns, stats = parsed
-    result = RealtimeResult(seconds=seconds, steps=steps, overruns=overruns, source=source)
+    result = RealtimeResult(seconds=seconds, steps=steps, overruns=overruns, source=source, machine_floor=floor)
     for name, target in TARGETS_MS.items():
         if name in stats:
             p50, p99, worst = stats[name]
             result.series[name] = Series(p50, p99, worst, target, p99 / target)
     return result
+
+
+def bare_loop_floor(seconds: float) -> dict[str, float]:
+    """Lateness (ms) of a bare 100 Hz timer loop waiting as the autopilot does: select, then spin."""
+    from sitl_plant.realtime import spin_until, wait_timeout
+
+    late, steps, overruns = [], 0, 0
+    deadline = time.monotonic() + CONTROL_PERIOD_S
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        timeout = wait_timeout(deadline, time.monotonic(), 1.0)
+        if timeout > 0.0:
+            select.select([], [], [], timeout)
+        now = spin_until(deadline)
+        if now < deadline:
+            continue
+        late.append(now - deadline)
+        sum(range(2000))  # about the autopilot's compute per step
+        steps += 1
+        deadline += CONTROL_PERIOD_S
+        if now >= deadline:
+            overruns += 1
+            deadline = now + CONTROL_PERIOD_S
+    late.sort()
+    n = len(late)
+    return {
+        "seconds": seconds,
+        "steps": steps,
+        "overruns": overruns,
+        "p50_ms": 1e3 * late[n // 2],
+        "p99_ms": 1e3 * late[min(n - 1, int(n * 0.99))],
+        "max_ms": 1e3 * late[-1],
+    }
 
 
 # --- output ---------------------------------------------------------------------------------------
@@ -373,6 +412,12 @@ def print_realtime(r: RealtimeResult) -> None:
             f"  {name:<8} ms  p50 {s.p50_ms:7.3f}  p99 {s.p99_ms:7.3f}  max {s.max_ms:8.3f}   "
             f"target p99 {s.target_p99_ms:g}   ratio {s.ratio:.2f}  (<= 1 meets)"
         )
+    f = r.machine_floor
+    if f:
+        print(
+            f"  machine floor, bare 100 Hz loop over {f['seconds']:g} s: {f['overruns']} overruns, lateness ms "
+            f"p50 {f['p50_ms']:.3f}  p99 {f['p99_ms']:.3f}  max {f['max_ms']:.3f}"
+        )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -380,20 +425,29 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sim-seconds", type=float, default=120.0, help="lockstep: sim seconds timed (default 120)")
     parser.add_argument("--seconds", type=float, default=600.0, help="realtime: wall seconds (default 600)")
     parser.add_argument("--only", choices=("lockstep", "realtime"), help="run one of the two")
+    parser.add_argument(
+        "--floor-seconds", type=float, default=20.0, help="realtime: the bare loop's run before the SITL's (default 20)"
+    )
     parser.add_argument("--sensors", choices=("perfect", "realistic"), default="realistic", help="plant sensors")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--log-dir", type=Path, help="keep the runs' logs here (default: a temporary directory)")
     args = parser.parse_args(argv)
     out: dict[str, Any] = {}
-    with tempfile.TemporaryDirectory(prefix="sitl-timing-") as tmp:
+    with contextlib.ExitStack() as stack:
+        if args.log_dir is not None:
+            args.log_dir.mkdir(parents=True, exist_ok=True)
+            tmp = str(args.log_dir)
+        else:
+            tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="sitl-timing-"))
         if args.only in (None, "lockstep"):
-            (Path(tmp) / "lockstep").mkdir()
+            (Path(tmp) / "lockstep").mkdir(exist_ok=True)
             lockstep = run_lockstep(args.sim_seconds, args.sensors, Path(tmp) / "lockstep")
             out["lockstep"] = asdict(lockstep)
             if not args.json:
                 print_lockstep(lockstep)
         if args.only in (None, "realtime"):
-            (Path(tmp) / "realtime").mkdir()
-            realtime = run_realtime(args.seconds, args.sensors, Path(tmp) / "realtime")
+            (Path(tmp) / "realtime").mkdir(exist_ok=True)
+            realtime = run_realtime(args.seconds, args.sensors, Path(tmp) / "realtime", args.floor_seconds)
             out["realtime"] = asdict(realtime)
             if not args.json:
                 print_realtime(realtime)

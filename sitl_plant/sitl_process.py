@@ -57,6 +57,7 @@ from sitl_plant.cli_arguments import nonnegative_int, port_number, speed_factor
 from sitl_plant.environment.atmosphere import density, isa
 from sitl_plant.models.equations_of_motion import N_COMMAND, N_ENV, N_STATE, X_POS, X_RATE, state_derivative
 from sitl_plant.models.integrator import rk4_step
+from sitl_plant.realtime import GarbageSchedule, spin_until, use_realtime_scheduling, wait_timeout
 from sitl_plant.sensors import (
     N_NOISE,
     N_SENSORS,
@@ -447,6 +448,7 @@ class PlantServer:
         self._warned_controls = False
         self._warned_state = False
         self._statustext_id = 0
+        self.garbage = GarbageSchedule()
         # Message objects reused every tick: only their fields change.
         self._vane = mavlink.MAVLink_ndido_vane_angles_message(0, 0.0, 0.0)
         self._state = mavlink.MAVLink_hil_state_quaternion_message(
@@ -480,7 +482,7 @@ class PlantServer:
         self._dispatch(self.link.poll(min(delay, POLL_S)))
 
     def _realtime_iteration(self) -> None:
-        now = time.monotonic()
+        now = spin_until(self._due)  # at once unless the tick is within the spin margin (see sitl_plant.realtime)
         if now >= self._due:
             if self._tick_sent:
                 self._advance()  # with the latest command received (zero-order hold)
@@ -489,7 +491,8 @@ class PlantServer:
             self._due += period
             if now - self._due > REBASE_LAG_S:
                 self._due = now + period  # fell far behind (a stall): resume the timer, do not burst
-        self._dispatch(self.link.poll(max(0.0, min(self._due - time.monotonic(), POLL_S))))
+            self.garbage.collect()  # the idle point: a period until the next tick
+        self._dispatch(self.link.poll(wait_timeout(self._due, time.monotonic(), POLL_S)))
 
     # --- connection -----------------------------------------------------------------------------
 
@@ -601,6 +604,7 @@ class PlantServer:
         if self.clock == "lockstep":
             self._advance()
             self._tick_sent = False
+            self.garbage.collect()  # before the next tick goes out: a collection never holds a sent tick up
             self._due = self._wall0 + p.time_usec * 1e-6 / self.speed
             if time.monotonic() - self._due > REBASE_LAG_S:
                 self._rebase()  # the autopilot is slower than the requested speed: do not burst to catch up
@@ -774,6 +778,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         server = PlantServer(
             plant, link, log, stop, clock=args.clock, speed=args.speed, exit_on_disconnect=args.exit_on_disconnect
         )
+        server.garbage.freeze()  # after the trim and the compile: no collector pause inside the loop
+        if args.clock == "realtime":
+            log(f"realtime clock: {use_realtime_scheduling()}")
         code = server.run()
         why = f"signal {stop.signal_name}" if stop.requested else "autopilot disconnected"
         log(

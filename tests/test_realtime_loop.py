@@ -1,0 +1,64 @@
+"""The realtime loops' helpers: the phase lock of the autopilot's timer, the wait split, the GC schedule.
+
+Pure arithmetic and the interpreter's collector: nothing here depends on how fast the machine is.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+
+from autopilot.loop_timing import PHASE_SLEW_S, SAMPLE_OFFSET_S, phase_correction
+from sitl_plant.realtime import SPIN_S, GarbageSchedule, spin_until, wait_timeout
+
+PERIOD = 0.01
+
+
+def test_phase_lock_converges_to_the_sample_plus_offset_and_is_slew_limited() -> None:
+    arrival = 100.0037  # samples at 3.7 ms into each of our periods
+    deadline = 100.01
+    shifts = []
+    for k in range(400):
+        shift = phase_correction(deadline, arrival + k * PERIOD, PERIOD)
+        shifts.append(shift)
+        deadline += PERIOD + shift
+    assert max(abs(s) for s in shifts) <= PHASE_SLEW_S + 1e-12  # the period never moves more than 0.5%
+    phase = (deadline - arrival - SAMPLE_OFFSET_S) % PERIOD
+    assert min(phase, PERIOD - phase) < 1e-6  # locked: the step starts SAMPLE_OFFSET_S after the sample
+    assert phase_correction(deadline, math.nan, PERIOD) == 0.0  # no sample yet: the timer runs free
+
+
+def test_phase_error_wraps_to_the_nearer_side() -> None:
+    # A deadline 1 ms before its target moves later, one 1 ms after moves earlier (not 9 ms the other way).
+    target = 5.0 + SAMPLE_OFFSET_S
+    assert phase_correction(target - 0.001, 5.0, PERIOD) > 0.0
+    assert phase_correction(target + 0.001, 5.0, PERIOD) < 0.0
+    assert abs(phase_correction(target + PERIOD, 5.0, PERIOD)) < 1e-12  # a whole period off is in phase
+
+
+def test_wait_leaves_the_spin_margin_and_spin_returns_at_once_when_early() -> None:
+    assert math.isclose(wait_timeout(10.0, 9.99, 1.0), 0.01 - SPIN_S)  # wakes SPIN_S early, to spin the rest
+    assert wait_timeout(10.0, 5.0, 0.05) == 0.05
+    assert wait_timeout(10.0, 10.5, 1.0) == 0.0
+    far = time.monotonic() + 10.0
+    assert spin_until(far) < far  # ten seconds away: no busy wait
+
+
+def test_garbage_schedule_turns_automatic_collection_off_and_back_on() -> None:
+    schedule = GarbageSchedule()
+    try:
+        schedule.freeze()
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+        junk = []
+        for _ in range(5000):  # cycles only the collector can free
+            a: list = []
+            a.append(a)
+            junk.append(a)
+        del junk, a
+        schedule.collect()
+        assert schedule.young == 1 and gc.get_count()[0] < 5000
+    finally:
+        schedule.release()
+        gc.unfreeze()
+    assert gc.isenabled()
