@@ -39,15 +39,15 @@ def free_udp_port() -> int:
 
 
 class MavProxy:
-    def __init__(self, port: int, cwd: Path) -> None:
+    def __init__(self, port: int, cwd: Path, modules: str = "param,cmdlong") -> None:
         self.cwd = cwd
         self.proc = subprocess.Popen(
             [
                 sys.executable, "-m", "MAVProxy.mavproxy", "--master", f"udpin:127.0.0.1:{port}",
-                "--default-modules=param,cmdlong", "--logfile", str(cwd / "mav.tlog"),
+                f"--default-modules={modules}", "--logfile", str(cwd / "mav.tlog"),
             ],
             cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            env=dict(os.environ), start_new_session=True,
+            env=dict(os.environ, MAVLINK20="1"), start_new_session=True,
         )  # fmt: skip
         self.lines: queue.Queue[str] = queue.Queue()
         self.output: list[str] = []
@@ -134,3 +134,44 @@ def test_mavproxy_fetches_sets_parameters_and_message_interval(tmp_path: Path) -
     # MAVProxy's cache could show 4.0 from its own request: the vehicle's echo is what proves the set.
     values = _vehicle_param_values(tmp_path / "mav.tlog", "NDO_L_Q")
     assert values and values[-1] == 4.0 and values[0] != 4.0, values
+
+
+def test_mavproxy_with_signing_key_passphrase_works_and_unsigned_is_refused(tmp_path: Path) -> None:
+    """`ndido-sitl --signing-key-file F` and MAVProxy's own signing module (`signing key PASS`, PASS the file's
+    first line without its whitespace): before the key MAVProxy's PARAM_SET is unsigned and refused; with
+    it the parameters come and a PARAM_SET takes effect, each shown by the vehicle's own PARAM_VALUEs."""
+    passphrase = "ndido-sitl-test-passphrase"
+    key_file = tmp_path / "signing.key"
+    key_file.write_text(f"  {passphrase}  \nsecond line: ignored\n")
+    port = free_udp_port()
+    launcher = Launcher(port, tmp_path / "run", speed="1", extra=("--signing-key-file", str(key_file)))
+    mavproxy = None
+    try:
+        launcher.wait_started()
+        mavproxy = MavProxy(port, tmp_path, modules="param,cmdlong,signing")
+        mavproxy.expect("online system 1")  # the vehicle's packets are signed; a keyless receiver still reads them
+        mavproxy.send("param set NDO_L_Q 5.0")  # unsigned: the vehicle drops it (the default is 3.0)
+        time.sleep(2.0)
+
+        mavproxy.send(f"signing key {passphrase}")
+        mavproxy.expect("Setup signing key")
+        mavproxy.send("param fetch")
+        line = mavproxy.expect("parameters", MAVPROXY_TIMEOUT_S)
+        while not line.startswith("Received "):
+            line = mavproxy.expect("parameters", MAVPROXY_TIMEOUT_S)
+        assert line.split()[1] == str(N_PARAMETERS), line
+        mavproxy.send("param set NDO_L_Q 4.0")
+        time.sleep(1.0)
+        mavproxy.send("param show NDO_L_Q")
+        shown = mavproxy.expect("NDO_L_Q")
+        assert float(shown.split()[-1]) == 4.0, shown
+    finally:
+        if mavproxy is not None:
+            mavproxy.stop()
+        rc = launcher.stop()
+    assert rc == 0
+    values = _vehicle_param_values(tmp_path / "mav.tlog", "NDO_L_Q")
+    assert values and values[-1] == 4.0, values  # the signed PARAM_SET took effect (the vehicle's echo)
+    assert 5.0 not in values and values[0] == 3.0, values  # the unsigned one never did
+    autopilot_log = next((tmp_path / "run").glob("autopilot-*.log")).read_text()
+    assert "signing on" in autopilot_log

@@ -113,7 +113,7 @@ class Gcs:
 class Launcher:
     """`python -m ndido_sim.sitl_launcher` in its own session; the child pids from its stdout."""
 
-    def __init__(self, gcs_port: int, log_dir: Path, speed: str = "max") -> None:
+    def __init__(self, gcs_port: int, log_dir: Path, speed: str = "max", extra: tuple[str, ...] = ()) -> None:
         self.log_dir = log_dir
         self.stdout_path = log_dir.parent / "launcher.stdout"
         self.stderr_path = log_dir.parent / "launcher.stderr"
@@ -122,7 +122,7 @@ class Launcher:
         self.proc = subprocess.Popen(
             [
                 sys.executable, "-m", "ndido_sim.sitl_launcher", "--speed", speed, "--plant-port", "0",
-                "--sensors", "perfect", "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--log-dir", str(log_dir),
+                "--sensors", "perfect", "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--log-dir", str(log_dir), *extra,
             ],
             cwd=REPO, stdout=self._out, stderr=self._err, env=dict(os.environ), start_new_session=True,
         )  # fmt: skip
