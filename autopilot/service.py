@@ -28,6 +28,7 @@ The modules, one responsibility each:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import select
@@ -55,13 +56,13 @@ from autopilot.envelope import Envelope
 from autopilot.failsafe import FailsafeMonitor
 from autopilot.flight_control import FlightControl
 from autopilot.gcs_messages import GcsMessages
-from autopilot.loop_timing import LoopTiming
+from autopilot.loop_timing import LoopTiming, phase_correction
 from autopilot.maneuver import DIVERGENCE_RATE_RAD_S, ManeuverRunner
 from autopilot.maneuver_upload import UploadAssembler
 from autopilot.mavlink_util import AUTOPILOT_COMPONENT, AUTOPILOT_SYSTEM, statustext_messages
 from autopilot.param_protocol import ParamProtocol
 from autopilot.parameters import LAW_NAMES, ParameterError, ParameterSet, law_code
-from autopilot.plant_link import PlantLink, link_sockets
+from autopilot.plant_link import PlantLink
 from autopilot.reset_sequence import PLANT_ACK_TIMEOUT_S, ResetRequest, ResetSequencer
 from autopilot.telemetry import CONTROL_PERIOD_US, LinkCounters, TelemetryBuilder, TelemetryScheduler
 from autopilot.vehicle_commands import VehicleCommands
@@ -73,6 +74,7 @@ from mavlink_bridge.signing import SigningError, load_key
 from mavlink_bridge.tlog import TlogRecorder
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, VehicleError
 from sitl_plant.cli_arguments import finite_number
+from sitl_plant.realtime import GarbageSchedule, spin_until, use_realtime_scheduling, wait_timeout
 from sitl_plant.sensors import S_GYRO
 from sitl_plant.trim import Trim, TrimError
 
@@ -81,6 +83,11 @@ EXIT_BAD_INPUT = 2
 HEARTBEAT_PERIOD_S = 1.0
 IDLE_WAIT_S = 0.01  # longest select wait: bounds the latency of wall-clock housekeeping
 LOCKSTEP_FRESH_S = 1.0  # lockstep: plant data older than this is reported as absent (a paused plant)
+# Lockstep: a period's telemetry may wait this long (wall clock) for the next periods' to share its datagram.
+# At --speed max that is several periods per sendto instead of one; at --speed 1 it delays each by 2 ms.
+# Realtime sends every period's at once: a later flush would be one more wake-up inside the timed loop.
+TELEMETRY_LINGER_S = 0.002
+TLOG_FLUSH_S = 0.05  # the tlog is written to disk at most this often (a flush per period cost a system call)
 
 log = logging.getLogger("ndido.autopilot")
 
@@ -126,6 +133,7 @@ class AutopilotService:
         self.resets = ResetSequencer()
         self.failsafe = FailsafeMonitor(self.realtime)
         self.timing = LoopTiming()
+        self.garbage = GarbageSchedule()
         self.plant = PlantLink(options.plant, options.allow_remote)
         self.scheduler = TelemetryScheduler()
         self.builder = TelemetryBuilder(self)
@@ -211,15 +219,24 @@ class AutopilotService:
                 self._on_plant_connected()
             wait = IDLE_WAIT_S
             if self.realtime:
-                wait = min(wait, max(0.0, deadline - now))
+                wait = wait_timeout(deadline, now, wait)  # wakes just before the deadline, to spin the rest
+            held = self.gcs.held_deadline
+            if held is not None:
+                wait = min(wait, max(0.0, held - now))
             plant_ready, gcs_ready = self._wait(wait)
             if plant_ready:
                 self._service_plant()
             if gcs_ready:
                 self._service_gcs()
             now = time.monotonic()
-            if self.realtime and now >= deadline:
-                deadline = self._realtime_tick(now, deadline)
+            held = self.gcs.held_deadline
+            if held is not None and now >= held:
+                self._flush_telemetry()
+            if self.realtime:
+                now = spin_until(deadline)  # returns at once unless the deadline is within the spin margin
+                if now >= deadline:
+                    deadline = self._realtime_tick(now, deadline)
+                    self.garbage.collect()  # the idle point: the next sample is most of a period away
             if now >= next_heartbeat:
                 next_heartbeat = max(next_heartbeat + HEARTBEAT_PERIOD_S, now)
                 self._heartbeat(now)
@@ -234,7 +251,7 @@ class AutopilotService:
     def _wait(self, timeout: float) -> tuple[bool, bool]:
         """Wait for either link to be readable; (plant ready, GCS ready). Polling only a ready link saves
         a select per period, a few percent of a lockstep exchange."""
-        plant, gcs = self.plant.sockets(), link_sockets(self.gcs)
+        plant, gcs = self.plant.sockets(), self.gcs.sockets()
         if not plant and not gcs:
             time.sleep(timeout)
             return False, False
@@ -245,7 +262,7 @@ class AutopilotService:
         return any(s in ready for s in plant), any(s in ready for s in gcs)
 
     def _service_plant(self) -> None:
-        for msg in self.plant.poll():
+        for msg in self.plant.receive():
             try:
                 self._on_plant_message(msg)
             except Exception:
@@ -253,7 +270,7 @@ class AutopilotService:
                 self._log_exception("plant message %s", msg.get_type())
 
     def _service_gcs(self) -> None:
-        for msg in self.gcs.poll(0.0):
+        for msg in self.gcs.receive():
             try:
                 self._on_gcs_message(msg)
             except Exception:
@@ -370,6 +387,8 @@ class AutopilotService:
         self._last_tick_wall = time.monotonic()
         self._stream_telemetry()  # stamped with the period's start: the time of the sensor sample it flew on
         self.sim_time_us += CONTROL_PERIOD_US
+        if not self.realtime:
+            self.garbage.collect()  # the plant integrates meanwhile
         return self.last_compute_s
 
     def _reinitialize(self, trim: Trim) -> None:
@@ -425,11 +444,21 @@ class AutopilotService:
         due = self.scheduler.due(self.sim_time_us)
         if mavlink.MAVLINK_MSG_ID_SYS_STATUS in due:
             self.refresh_counters()
-        for msg_id in due:
-            self.send_gcs(self.builder.build(msg_id))
-        if self.runner.changed:
-            self.runner.changed = False
-            self.send_gcs(self.builder.maneuver_status())
+        # The period's messages in one datagram: one sendto instead of one per stream, which at 100 Hz of
+        # three streams was the largest cost of a lockstep period (and in lockstep, several periods' at once).
+        with (
+            contextlib.suppress(NoPeerError),  # as in send_gcs: nobody to tell yet
+            self.gcs.batch(linger_s=0.0 if self.realtime else TELEMETRY_LINGER_S),
+        ):
+            for msg_id in due:
+                self.send_gcs(self.builder.build(msg_id))
+            if self.runner.changed:
+                self.runner.changed = False
+                self.send_gcs(self.builder.maneuver_status())
+
+    def _flush_telemetry(self) -> None:
+        with contextlib.suppress(NoPeerError):  # as in send_gcs: nobody to tell yet
+            self.gcs.flush_held()
 
     def refresh_counters(self) -> None:
         s = self.gcs.stats
@@ -459,6 +488,8 @@ class AutopilotService:
         latency = time.monotonic() - self.state.arrival if fresh_data else None
         self._last_used_seq = self.state.seq
         self.timing.record(lateness, compute, latency, overrun)
+        if fresh_data:
+            next_deadline += phase_correction(next_deadline, self.state.arrival, CONTROL_PERIOD_S)
         return next_deadline
 
     def _recover_plant(self) -> None:
@@ -619,7 +650,7 @@ def main(argv: list[str] | None = None) -> int:
         startup_trim = config.trim(config.default)
         key = load_key(options.signing_key_file) if options.signing_key_file else None
         if log_dir is not None:
-            recorder = TlogRecorder(log_dir / f"gcs-{stamp}.tlog")
+            recorder = TlogRecorder(log_dir / f"gcs-{stamp}.tlog", max_flush_delay_s=TLOG_FLUSH_S)
         gcs = Link.open(
             options.gcs,
             source_system=AUTOPILOT_SYSTEM,
@@ -637,15 +668,18 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, service.stop)  # before the warm-up: a stop during it still exits cleanly
     signal.signal(signal.SIGINT, service.stop)
     service.warm_up()  # compile or load the numba cache before the plant's first tick waits on it
+    service.garbage.freeze()  # no collector pause in the loop: it collects at its idle point instead
+    scheduling = use_realtime_scheduling() if options.realtime else "normal priority (lockstep)"
     print(f"{PROG}: plant {options.plant}, gcs {options.gcs}", flush=True)
     log.info(
-        "vehicle %s%s, trim %s (alpha %.3f deg, thrust %.1f N), clock %s, law %s, signing %s, GCS socket %s:%d%s",
+        "vehicle %s%s, trim %s (alpha %.3f deg, thrust %.1f N), clock %s (%s), law %s, signing %s, GCS socket %s:%d%s",
         config.name,
         " (rig)" if config.rig else "",
         config.default.describe(config.rig),
         math.degrees(startup_trim.alpha_rad),
         startup_trim.thrust_n,
         options.clock,
+        scheduling,
         options.law,
         "on" if key else "off",
         *gcs.local_address,

@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import socket
 import sys
 import time
 import traceback
@@ -58,6 +57,7 @@ from sitl_plant.cli_arguments import nonnegative_int, port_number, speed_factor
 from sitl_plant.environment.atmosphere import density, isa
 from sitl_plant.models.equations_of_motion import N_COMMAND, N_ENV, N_STATE, X_POS, X_RATE, state_derivative
 from sitl_plant.models.integrator import rk4_step
+from sitl_plant.realtime import GarbageSchedule, spin_until, use_realtime_scheduling, wait_timeout
 from sitl_plant.sensors import (
     N_NOISE,
     N_SENSORS,
@@ -104,6 +104,7 @@ POLL_S = 0.05  # longest wait between checks of the stop flag and the connection
 REBASE_LAG_S = 0.2  # pacing: when this far behind the wall-clock schedule, restart it instead of bursting
 NOISE_CHUNK = 4096  # sensor-noise rows drawn at a time (row-major draws: chunking gives the same stream)
 STATUSTEXT_LEN = 50
+TLOG_FLUSH_S = 0.05  # plant.tlog reaches the disk at most this often: a flush per tick cost a system call
 
 # Float wire values (wire_f), already in MAVLink units.
 F_VANE_ALPHA = 0
@@ -384,37 +385,6 @@ class Plant:
 # --- process plumbing -----------------------------------------------------------------------------
 
 
-class PlantLink(Link):
-    """The tcpin Link plus what the plant needs of its stream: corking, and why a client went away.
-
-    A tick is three packets. Sent one by one with TCP_NODELAY they leave as three segments, and the
-    autopilot wakes up (and parses) up to three times per tick; corked they leave as one segment, each
-    packet still sent and recorded in the tlog on its own by Link.send. Measured against a minimal
-    autopilot at --speed max: ~3300 ticks/s uncorked, ~5600 corked. (TCP_CORK is Linux's; elsewhere
-    the packets go out uncorked.)
-    """
-
-    def cork(self) -> None:
-        self._set_cork(1)
-
-    def uncork(self) -> None:
-        self._set_cork(0)  # flushes the held segment at once
-
-    def _set_cork(self, value: int) -> None:
-        sock = self._sock  # None after a failed send dropped the stream
-        if sock is not None and _TCP_CORK is not None:
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.IPPROTO_TCP, _TCP_CORK, value)
-
-    @property
-    def closed_reason(self) -> str:
-        """Why the last client's stream ended (Link shows it only inside NoPeerError messages)."""
-        return self._closed_reason or "connection closed"
-
-
-_TCP_CORK: int | None = getattr(socket, "TCP_CORK", None)
-
-
 class EventLog:
     """Plant events: one line each on stderr and, with --log-dir, in plant.log (flushed per line)."""
 
@@ -453,7 +423,7 @@ class PlantServer:
     def __init__(
         self,
         plant: Plant,
-        link: PlantLink,
+        link: Link,
         log: EventLog,
         stop: StopFlag,
         *,
@@ -478,6 +448,7 @@ class PlantServer:
         self._warned_controls = False
         self._warned_state = False
         self._statustext_id = 0
+        self.garbage = GarbageSchedule()
         # Message objects reused every tick: only their fields change.
         self._vane = mavlink.MAVLink_ndido_vane_angles_message(0, 0.0, 0.0)
         self._state = mavlink.MAVLink_hil_state_quaternion_message(
@@ -511,7 +482,7 @@ class PlantServer:
         self._dispatch(self.link.poll(min(delay, POLL_S)))
 
     def _realtime_iteration(self) -> None:
-        now = time.monotonic()
+        now = spin_until(self._due)  # at once unless the tick is within the spin margin (see sitl_plant.realtime)
         if now >= self._due:
             if self._tick_sent:
                 self._advance()  # with the latest command received (zero-order hold)
@@ -520,7 +491,8 @@ class PlantServer:
             self._due += period
             if now - self._due > REBASE_LAG_S:
                 self._due = now + period  # fell far behind (a stall): resume the timer, do not burst
-        self._dispatch(self.link.poll(max(0.0, min(self._due - time.monotonic(), POLL_S))))
+            self.garbage.collect()  # the idle point: a period until the next tick
+        self._dispatch(self.link.poll(wait_timeout(self._due, time.monotonic(), POLL_S)))
 
     # --- connection -----------------------------------------------------------------------------
 
@@ -538,7 +510,7 @@ class PlantServer:
         if link.has_peer:
             return True
         if self._client is not None:
-            self._on_disconnect(link.closed_reason)
+            self._on_disconnect(link.closed_reason or "connection closed")
             if self.exit_on_disconnect:
                 return False
         link.accept(POLL_S)
@@ -585,15 +557,15 @@ class PlantServer:
         sensor.abs_pressure, sensor.diff_pressure = f[F_ABS_PRESSURE], f[F_DIFF_PRESSURE]
         sensor.pressure_alt, sensor.temperature = f[F_PRESSURE_ALT], f[F_TEMPERATURE]
         link = self.link
-        link.cork()
         try:
-            link.send(vane)
-            link.send(state)
-            link.send(sensor)  # last: the tick the autopilot answers
+            # One batch, one sendall: the tick reaches the autopilot in one segment, so it wakes and parses
+            # once per tick, with one system call here instead of one per packet.
+            with link.batch():
+                link.send(vane)
+                link.send(state)
+                link.send(sensor)  # last: the tick the autopilot answers
         except NoPeerError:
             return  # the connection went; _connected() reports it, and the next client gets this tick
-        finally:
-            link.uncork()
         self._tick_sent = True
         self.ticks_sent += 1
 
@@ -632,6 +604,7 @@ class PlantServer:
         if self.clock == "lockstep":
             self._advance()
             self._tick_sent = False
+            self.garbage.collect()  # before the next tick goes out: a collection never holds a sent tick up
             self._due = self._wall0 + p.time_usec * 1e-6 / self.speed
             if time.monotonic() - self._due > REBASE_LAG_S:
                 self._rebase()  # the autopilot is slower than the requested speed: do not burst to catch up
@@ -769,17 +742,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.log_dir is not None:
         try:
             args.log_dir.mkdir(parents=True, exist_ok=True)
-            recorder = TlogRecorder(args.log_dir / "plant.tlog")
+            recorder = TlogRecorder(args.log_dir / "plant.tlog", max_flush_delay_s=TLOG_FLUSH_S)
         except OSError as exc:
             print(f"{PROG}: cannot write to --log-dir {args.log_dir}: {exc}", file=sys.stderr)
             return EXIT_ERROR
         log_path = args.log_dir / "plant.log"
     log = EventLog(log_path)
-    link: PlantLink | None = None
+    link: Link | None = None
     try:
         try:
             # Bind before the slow part (trim, compiled code): a port in use fails at once.
-            link = PlantLink.tcpin(
+            link = Link.tcpin(
                 args.port,
                 host,
                 source_system=PLANT_SYSTEM,
@@ -805,6 +778,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         server = PlantServer(
             plant, link, log, stop, clock=args.clock, speed=args.speed, exit_on_disconnect=args.exit_on_disconnect
         )
+        server.garbage.freeze()  # after the trim and the compile: no collector pause inside the loop
+        if args.clock == "realtime":
+            log(f"realtime clock: {use_realtime_scheduling()}")
         code = server.run()
         why = f"signal {stop.signal_name}" if stop.requested else "autopilot disconnected"
         log(

@@ -202,3 +202,27 @@ def test_plain_mavlogdump_with_common_decodes_only_standard_messages(tmp_path: P
     )
     assert proc.returncode == 0, proc.stderr
     assert "HEARTBEAT {" in proc.stdout and "UNKNOWN_53405" in proc.stdout
+
+
+def test_deferred_flush_writes_whole_records_at_flush(tmp_path: Path) -> None:
+    """A link records a batch with flush=False and flushes once: a reader then sees every record whole."""
+    path = tmp_path / "b.tlog"
+    enc = mavlink.MAVLink(None, 1, 1)
+    packets = [_vane(t).pack(enc) for t in range(3)]
+    with TlogRecorder(path, clock_us=lambda: 7) as rec:
+        for p in packets:
+            assert rec.record(p, flush=False)
+        rec.flush()
+        assert _read_records(path) == [(7, p) for p in packets]
+
+
+def test_max_flush_delay_puts_off_flushes_until_close(tmp_path: Path) -> None:
+    path = tmp_path / "c.tlog"
+    p = _vane(1).pack(mavlink.MAVLink(None, 1, 1))
+    with TlogRecorder(path, clock_us=lambda: 9, max_flush_delay_s=60.0) as rec:
+        rec.record(p)  # the first flush is never put off
+        assert _read_records(path) == [(9, p)]
+        rec.record(p)
+        rec.flush()  # within 60 s of the last: put off
+        assert _read_records(path) == [(9, p)]
+    assert _read_records(path) == [(9, p), (9, p)]  # close writes the rest
