@@ -33,6 +33,7 @@ COMMAND_TIMEOUT_S = 2.0  # per attempt, for the final ACK (IN_PROGRESS extends i
 COMMAND_ATTEMPTS = 3
 DEFERRED_TIMEOUT_S = 15.0  # a command the vehicle answered IN_PROGRESS (a reset waits on the plant)
 STATUSTEXT_CHUNK = 50
+RECEIVE_BUFFER_BYTES = 8 << 20
 
 RESULT_NAMES = {getattr(mavlink, n): n.removeprefix("MAV_RESULT_") for n in dir(mavlink) if n.startswith("MAV_RESULT_")}
 
@@ -124,6 +125,9 @@ class VehicleLink:
             recorder=tlog,
             allow_remote=allow_remote,
         )
+        # 100 Hz of several streams, faster still in lockstep beyond real time, while this thread also feeds
+        # Rerun: room for its pauses, or the kernel drops datagrams.
+        link.set_receive_buffer(RECEIVE_BUFFER_BYTES)
         vehicle = cls(link, master)
         vehicle.signing = signing_key is not None
         return vehicle
