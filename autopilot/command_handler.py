@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from autopilot.mavlink_util import addressed_to_us
+from mavlink_bridge.enums import enum_labels
 from mavlink_bridge.generated import ndido as mavlink
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -24,7 +25,7 @@ DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 FAILED = mavlink.MAV_RESULT_FAILED
 IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
-RESULT_LABELS = {v: e.name.removeprefix("MAV_RESULT_") for v, e in mavlink.enums["MAV_RESULT"].items()}
+RESULT_LABELS = enum_labels("MAV_RESULT")
 
 
 @dataclass(frozen=True)

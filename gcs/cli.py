@@ -30,6 +30,7 @@ from autopilot.tracking_metrics import format_metrics
 from gcs import parameter_client, setpoints
 from gcs.maneuver_flight import LAW_LABELS, ManeuverOutcome, fly
 from gcs.vehicle_link import CommandRefusedError, GcsError, VehicleLink, VehicleUnreachableError
+from mavlink_bridge.enums import enum_labels
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.link import LinkError
 from mavlink_bridge.signing import SigningError, load_key
@@ -57,11 +58,7 @@ MODE_NAMES = {
 }
 LAW_CODES = {label: code for code, label in LAW_LABELS.items()}
 FORCE_DISARM_MAGIC = 21196
-STATE_NAMES = {
-    getattr(mavlink, n): n.removeprefix("MAV_STATE_").lower()
-    for n in dir(mavlink)
-    if n.startswith("MAV_STATE_") and n != "MAV_STATE_ENUM_END"
-}
+STATE_NAMES = {value: name.lower() for value, name in enum_labels("MAV_STATE").items()}
 
 
 class UsageError(ValueError):

@@ -36,15 +36,12 @@ from autopilot.tracking_metrics import (
     T_TIME,
     tracking_metrics,
 )
+from mavlink_bridge.enums import enum_labels
 from mavlink_bridge.generated import ndido as mavlink
 from sitl_plant.aircraft.vehicle import load_vehicle
 
 CONTROL_PERIOD_US = 10_000
-STATE_NAMES = {
-    getattr(mavlink, n): n.removeprefix("NDIDO_MANEUVER_STATE_").lower()
-    for n in dir(mavlink)
-    if n.startswith("NDIDO_MANEUVER_STATE_") and n != "NDIDO_MANEUVER_STATE_ENUM_END"
-}
+STATE_NAMES = {value: name.lower() for value, name in enum_labels("NDIDO_MANEUVER_STATE").items()}
 _FIELDS = (
     (T_SPEED, "airspeed"),
     (T_ALPHA, "alpha"),

@@ -17,7 +17,6 @@ import contextlib
 import random
 import time
 import zlib
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -128,7 +127,6 @@ def fly(
     vehicle: VehicleLink,
     scenario: Scenario,
     text: str,
-    on_finish: Callable[[], None] | None = None,
     progress: bool = True,
 ) -> ManeuverOutcome:
     """Upload, start and follow one maneuver; the streams are restored to their defaults on every exit."""
@@ -151,8 +149,6 @@ def fly(
         # 0: the default rate. A lost link leaves the vehicle's streams as they are: nothing to restore.
         with contextlib.suppress(VehicleUnreachableError, CommandRefusedError):
             set_streams(vehicle, 0)
-        if on_finish is not None:
-            on_finish()
 
 
 def _follow(vehicle: VehicleLink, record: FlightRecord, progress: bool) -> None:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import mavlink_bridge  # noqa: F401  (MAVLINK20 before pymavlink.mavutil)
+from mavlink_bridge.enums import command_name, enum_labels
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.link import Link, NoPeerError
 from mavlink_bridge.tlog import TlogRecorder
@@ -35,7 +36,7 @@ DEFERRED_TIMEOUT_S = 15.0  # a command the vehicle answered IN_PROGRESS (a reset
 STATUSTEXT_CHUNK = 50
 RECEIVE_BUFFER_BYTES = 8 << 20
 
-RESULT_NAMES = {getattr(mavlink, n): n.removeprefix("MAV_RESULT_") for n in dir(mavlink) if n.startswith("MAV_RESULT_")}
+RESULT_NAMES = enum_labels("MAV_RESULT")
 
 
 class GcsError(RuntimeError):
@@ -268,13 +269,6 @@ class VehicleLink:
 
     def set_message_interval(self, msg_id: int, interval_us: float) -> None:
         self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
-
-
-def command_name(command: int) -> str:
-    for name in dir(mavlink):
-        if name.startswith("MAV_CMD_") and getattr(mavlink, name) == command:
-            return name
-    return f"command {command}"
 
 
 def _carries_signature(msg: Any) -> bool:
