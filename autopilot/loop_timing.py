@@ -5,14 +5,15 @@
 - compute: the step's own time, from taking the sensors to having sent the actuators;
 - latency: from the HIL_SENSOR's arrival (its receipt by the autopilot, not the plant's send) to the
   HIL_ACTUATOR_CONTROLS answering it, only for steps that used a sensor sample not used before.
-Every sample is kept (24 bytes per period, about 9 MB an hour) for the exit summary; the periodic
-report covers the samples since the previous report.
+Each series is a histogram of BIN_S bins up to RANGE_S (and the exact maximum), not a list of samples:
+its memory is fixed however long the service runs (a list would grow 1.4 MB per 10 minutes at 100 Hz),
+and p50/p99 come out to BIN_S. The exit summary covers the whole run; the periodic report, the samples
+since the previous report.
 """
 
 from __future__ import annotations
 
 import math
-from array import array
 
 import numpy as np
 
@@ -33,24 +34,54 @@ def phase_correction(next_deadline: float, arrival: float, period: float) -> flo
     return -max(-PHASE_SLEW_S, min(PHASE_SLEW_S, PHASE_GAIN * error))
 
 
-class Series:
+BIN_S = 5e-6  # histogram resolution: 5 us, a hundredth of the 0.5 ms targets
+RANGE_S = 0.05  # beyond 50 ms a sample counts in the overflow bin (its value still sets the maximum)
+N_BINS = round(RANGE_S / BIN_S)
+
+
+class _Histogram:
     def __init__(self) -> None:
-        self.values = array("d")
-        self._mark = 0
+        self.counts = np.zeros(N_BINS + 1, dtype=np.int64)  # the last bin: overflow
+        self.n = 0
+        self.max = -math.inf
 
     def add(self, value: float) -> None:
-        self.values.append(value)
+        index = min(max(int(value / BIN_S), 0), N_BINS) if math.isfinite(value) else N_BINS
+        self.counts[index] += 1
+        self.n += 1
+        self.max = max(self.max, value)
+
+    def stats_ms(self) -> tuple[float, float, float] | None:
+        """(p50, p99, max) in ms: a percentile is the upper edge of the bin it falls in (the maximum when
+        that is the overflow bin), so it is never understated by more than BIN_S."""
+        if self.n == 0:
+            return None
+        cumulative = np.cumsum(self.counts)
+
+        def percentile(q: float) -> float:
+            index = int(np.searchsorted(cumulative, math.ceil(q * self.n)))
+            return self.max if index >= N_BINS else min((index + 1) * BIN_S, self.max)
+
+        return 1e3 * percentile(0.50), 1e3 * percentile(0.99), 1e3 * self.max
+
+
+class Series:
+    """One timing quantity: the whole run's histogram and the one since the last mark."""
+
+    def __init__(self) -> None:
+        self.total = _Histogram()
+        self.recent = _Histogram()
+
+    def add(self, value: float) -> None:
+        self.total.add(value)
+        self.recent.add(value)
 
     def stats_ms(self, since_mark: bool) -> tuple[float, float, float] | None:
         """(p50, p99, max) in ms, of everything or of the samples since the last mark."""
-        data = np.frombuffer(self.values, dtype=np.float64)[self._mark if since_mark else 0 :]
-        if data.size == 0:
-            return None
-        p50, p99 = np.percentile(data, [50.0, 99.0])
-        return 1e3 * float(p50), 1e3 * float(p99), 1e3 * float(data.max())
+        return (self.recent if since_mark else self.total).stats_ms()
 
     def mark(self) -> None:
-        self._mark = len(self.values)
+        self.recent = _Histogram()
 
 
 class LoopTiming:

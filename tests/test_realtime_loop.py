@@ -62,3 +62,28 @@ def test_garbage_schedule_turns_automatic_collection_off_and_back_on() -> None:
         schedule.release()
         gc.unfreeze()
     assert gc.isenabled()
+
+
+def test_timing_series_percentiles_match_numpy_to_a_bin_and_memory_is_fixed() -> None:
+    import numpy as np
+
+    from autopilot.loop_timing import BIN_S, LoopTiming
+
+    rng = np.random.default_rng(3)
+    samples = np.concatenate([rng.exponential(0.0002, 20000), [0.08, 0.12]])  # two stalls beyond the range
+    timing = LoopTiming()
+    size_before = timing.jitter.total.counts.nbytes
+    for i, value in enumerate(samples):
+        timing.record(float(value), 0.0001, None, overrun=value > 0.01)
+        if i == 9999:
+            timing.mark()
+    p50, p99, peak = timing.jitter.stats_ms(since_mark=False)
+    exact50, exact99 = 1e3 * np.percentile(samples, [50, 99])
+    assert exact50 <= p50 <= exact50 + 1e3 * BIN_S + 1e-9 and exact99 <= p99 <= exact99 + 1e3 * BIN_S + 1e-9
+    assert peak == 1e3 * 0.12
+    recent = timing.jitter.stats_ms(since_mark=True)
+    assert recent is not None and recent[2] == 1e3 * 0.12  # the stalls came after the mark
+    assert timing.jitter.total.n == samples.size and timing.jitter.recent.n == samples.size - 10000
+    assert timing.jitter.total.counts.nbytes == size_before  # fixed memory, however long it runs
+    assert timing.overruns == 2 and timing.latency.stats_ms(since_mark=False) is None
+    assert timing.lines(since_mark=False)[0] == f"RT {samples.size} steps, 2 overruns"
