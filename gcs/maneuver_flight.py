@@ -8,7 +8,7 @@
    timed segments onboard (IN_PROGRESS until the plant has reset).
 4. The GCS follows NDIDO_MANEUVER_STATUS to its end, with a progress bar of maneuver time, while the
    flight record fills from NDIDO_FLIGHT_STATE.
-5. The streams go back to their defaults, also after Ctrl-C or a lost link.
+5. The streams go back to their defaults, also after Ctrl-C or a lost link (sent, not waited for).
 """
 
 from __future__ import annotations
@@ -113,9 +113,22 @@ def _is_upload_ack(msg: Any, upload_id: int, seq: int) -> bool:
     return msg.get_type() == "NDIDO_MANEUVER_UPLOAD_ACK" and msg.upload_id == upload_id and msg.seq == seq
 
 
-def set_streams(vehicle: VehicleLink, interval_us: int) -> None:
+def request_streams(vehicle: VehicleLink, interval_us: int) -> None:
+    """The tracking streams at interval_us, each acknowledged (CommandRefusedError if one is refused)."""
     for msg_id in TRACKING_STREAMS:
         vehicle.set_message_interval(msg_id, interval_us)
+
+
+def restore_streams(vehicle: VehicleLink) -> None:
+    """Back to the default rates (interval 0), sent once without waiting for the ACKs: this runs on every
+    exit, Ctrl-C and a lost link included, and must not hold it up. Lost, the streams just stay fast."""
+    for msg_id in TRACKING_STREAMS:
+        with contextlib.suppress(VehicleUnreachableError):
+            vehicle.send(
+                mavlink.MAVLink_command_long_message(
+                    VEHICLE_SYSTEM, VEHICLE_COMPONENT, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 0, 0, 0, 0, 0, 0
+                )
+            )
 
 
 def active_law(vehicle: VehicleLink) -> str:
@@ -133,7 +146,7 @@ def fly(
     upload_id = random.randint(1, 65535)
     record = FlightRecord(scenario, upload_id)
     vehicle.listeners.append(record.take)
-    set_streams(vehicle, CONTROL_PERIOD_US)
+    request_streams(vehicle, CONTROL_PERIOD_US)
     try:
         upload(vehicle, text.encode(), upload_id, scenario.name)
         law = active_law(vehicle)
@@ -146,9 +159,7 @@ def fly(
         return ManeuverOutcome(record, law, wall, reason)
     finally:
         vehicle.listeners.remove(record.take)
-        # 0: the default rate. A lost link leaves the vehicle's streams as they are: nothing to restore.
-        with contextlib.suppress(VehicleUnreachableError, CommandRefusedError):
-            set_streams(vehicle, 0)
+        restore_streams(vehicle)
 
 
 def _follow(vehicle: VehicleLink, record: FlightRecord, progress: bool) -> None:
