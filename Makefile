@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed-dev
 
-.PHONY: demo sim-demo test lint format bench database clean
+.PHONY: demo sim-demo test lint format bench soak database clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -60,6 +60,12 @@ bench: $(STAMP)
 	$(BIN)/python bench/montecarlo_speed.py
 	# SITL timing: the realtime run is 30 s here; the issue's 10-minute figure is the script's default
 	$(BIN)/python bench/sitl_timing.py --seconds 30
+	$(BIN)/python bench/gcs_rerun.py
+
+## soak: realtime SITL, MAVProxy and a GCS flying maneuvers back to back (MINUTES, default 30)
+MINUTES ?= 30
+soak: $(STAMP)
+	$(BIN)/python bench/soak.py --minutes $(MINUTES)
 
 ## database: rebuild the shipped aerodynamic database from its build script
 database: $(STAMP)
