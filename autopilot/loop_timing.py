@@ -4,7 +4,8 @@
 - overruns: steps that started a whole period or more late (a period was lost);
 - compute: the step's own time, from taking the sensors to having sent the actuators;
 - latency: from the HIL_SENSOR's arrival (its receipt by the autopilot, not the plant's send) to the
-  HIL_ACTUATOR_CONTROLS answering it, only for steps that used a sensor sample not used before.
+  HIL_ACTUATOR_CONTROLS answering it, only for steps that used a sensor sample not used before;
+- reused: steps that had no new sample and flew the previous one again (a lost or late sample).
 Every sample is kept (24 bytes per period, about 9 MB an hour) for the exit summary; the periodic
 report covers the samples since the previous report.
 """
@@ -60,8 +61,10 @@ class LoopTiming:
         self.latency = Series()
         self.overruns = 0
         self.steps = 0
+        self.reused = 0
         self._overruns_mark = 0
         self._steps_mark = 0
+        self._reused_mark = 0
 
     def record(self, lateness_s: float, compute_s: float, latency_s: float | None, overrun: bool) -> None:
         self.steps += 1
@@ -69,6 +72,8 @@ class LoopTiming:
         self.compute.add(compute_s)
         if latency_s is not None:
             self.latency.add(latency_s)
+        else:
+            self.reused += 1
         if overrun:
             self.overruns += 1
 
@@ -76,7 +81,8 @@ class LoopTiming:
         """Short lines (each fits one STATUSTEXT) describing the timing."""
         steps = self.steps - (self._steps_mark if since_mark else 0)
         overruns = self.overruns - (self._overruns_mark if since_mark else 0)
-        out = [f"RT {steps} steps, {overruns} overruns"]
+        reused = self.reused - (self._reused_mark if since_mark else 0)
+        out = [f"RT {steps} steps, {overruns} overruns", f"RT {reused} steps on a reused sample"]
         for label, series in (("jitter", self.jitter), ("compute", self.compute), ("latency", self.latency)):
             s = series.stats_ms(since_mark)
             if s is not None:
@@ -88,3 +94,4 @@ class LoopTiming:
             s.mark()
         self._overruns_mark = self.overruns
         self._steps_mark = self.steps
+        self._reused_mark = self.reused

@@ -159,6 +159,7 @@ class AutopilotService:
         self._gcs_back_reported = True
         self._error_log_budget = 20  # tracebacks logged for bad input before going quiet
         self._started = time.monotonic()
+        self._samples_mark = (0, 0)  # (lost, expected) at the last timing report
 
     def warm_up(self) -> None:
         """Compile or load from numba's cache everything a period calls, before the first one is due:
@@ -242,9 +243,10 @@ class AutopilotService:
                 self._heartbeat(now)
             if self.realtime and now >= next_report:
                 next_report = now + self.options.timing_report_s
-                for line in self.timing.lines(since_mark=True):
+                for line in [*self.timing.lines(since_mark=True), self._samples_line(since_mark=True)]:
                     self.statustext(mavlink.MAV_SEVERITY_INFO, line)
                 self.timing.mark()
+                self._samples_mark = (self.state.counters.samples_lost, self.state.counters.samples_expected)
             self._housekeeping(now)
         return 0
 
@@ -311,7 +313,7 @@ class AutopilotService:
             self.statustext(mavlink.MAV_SEVERITY_NOTICE, "GCS heartbeat back: FAILSAFE until a mode is set")
         if (
             self.realtime
-            and self.state.seq > 0
+            and math.isfinite(self.state.arrival)  # data came once: its age counts across reconnections
             and self.commander.failsafe is not FailsafeCause.PLANT_LOST
             and self.failsafe.plant_lost(self.state.age(now))
         ):
@@ -330,7 +332,9 @@ class AutopilotService:
         self.pending_start = None
         if self.runner.running:
             self.abort_maneuver("plant reconnected")
-        self.state = VehicleState()
+        # The counters are the run's, not the connection's; and the last data's arrival stays until new data comes,
+        # so a connection that brings none (a plant dying as we reconnect) still ages into the plant-lost failsafe.
+        self.state = VehicleState(self.state.counters, self.state.arrival)
         self._last_used_seq = 0
         self.flight.initialized = False
         self.commander.trim = self.startup_trim
@@ -467,6 +471,7 @@ class AutopilotService:
         self.counters.plant_errors = self.plant.bad_data + self._plant_content_errors
         self.counters.overruns = self.timing.overruns
         self.counters.non_finite = self.state.counters.incomplete + self.state.counters.non_finite
+        self.counters.plant_drop_rate = round(10000 * self.state.counters.lost_fraction)
 
     def _realtime_tick(self, now: float, deadline: float) -> float:
         """The 100 Hz timer fired: fly one period on the latest data; returns the next deadline."""
@@ -541,6 +546,15 @@ class AutopilotService:
 
     # --- shutdown -------------------------------------------------------------------------------
 
+    def _samples_line(self, since_mark: bool) -> str:
+        """The plant samples lost (gaps in their time_usec), of those expected: the plant link's degradation."""
+        c = self.state.counters
+        lost, expected = c.samples_lost, c.samples_expected
+        if since_mark:
+            lost, expected = lost - self._samples_mark[0], expected - self._samples_mark[1]
+        share = 100.0 * lost / expected if expected > 0 else 0.0
+        return f"plant samples lost {lost} of {expected} ({share:.2f}%)"
+
     def summary(self) -> list[str]:
         wall = time.monotonic() - self._started
         lines = [f"{self.periods} control periods ({self.periods * CONTROL_PERIOD_S:.2f} s) in {wall:.1f} s wall"]
@@ -551,6 +565,7 @@ class AutopilotService:
             f"ticks {c.ticks}, incomplete {c.incomplete}, mismatched {c.mismatched}, non-finite {c.non_finite}; "
             f"GCS bad {self.gcs.stats.bad_data}, unknown {self.gcs.stats.unknown}, rejected {self.gcs.stats.rejected}"
         )
+        lines.append(self._samples_line(since_mark=False))
         return lines
 
     def close(self) -> None:

@@ -90,6 +90,7 @@ class LinkCounters:
     plant_errors: int = 0
     overruns: int = 0
     non_finite: int = 0
+    plant_drop_rate: int = 0  # plant samples lost of those expected, c% (0.01 %), SYS_STATUS drop_rate_comm
 
 
 class TelemetryBuilder:
@@ -160,7 +161,7 @@ class TelemetryBuilder:
             0xFFFF,  # voltage_battery: not sent
             -1,
             -1,
-            0,
+            min(c.plant_drop_rate, 10000),  # drop_rate_comm: plant samples lost (VehicleState's counters)
             min(c.errors_comm, 0xFFFF),
             min(c.rejected_signature, 0xFFFF),  # errors_count1: GCS packets with a missing or bad signature
             min(c.plant_errors, 0xFFFF),  # errors_count2: plant packets that did not parse

@@ -27,6 +27,7 @@ from sitl_plant.models.kinematics import euler_from_quaternion
 from sitl_plant.sensors import N_SENSORS, S_ACCEL, S_AIRSPEED, S_ALPHA, S_ALTITUDE, S_BETA, S_GYRO, S_QUAT
 
 HPA_TO_PA = 100.0
+SAMPLE_PERIOD_US = 10_000  # the plant's tick: one HIL_SENSOR per control period of plant time
 
 
 def airspeed_from_diff_pressure(diff_pressure_hpa: float, pressure_alt_m: float) -> float:
@@ -41,21 +42,30 @@ class TickCounters:
     incomplete: int = 0  # HIL_SENSOR before any vane or state message: answered, not flown
     mismatched: int = 0  # vane or state message of another time_usec than the HIL_SENSOR's
     non_finite: int = 0  # sensor vectors with a NaN or infinity (not flown)
+    # Plant samples (HIL_SENSOR ticks, one per 10 ms of plant time) that never arrived: gaps in time_usec.
+    # Only a lossy link or an overloaded plant makes them (TCP itself loses nothing); the realtime loop then
+    # flies the previous sample again. expected = received + lost, counted from each connection's first tick.
+    samples_expected: int = 0
+    samples_lost: int = 0
+
+    @property
+    def lost_fraction(self) -> float:
+        return self.samples_lost / self.samples_expected if self.samples_expected else 0.0
 
 
 class VehicleState:
     """Latest plant messages and the sensor vector of the latest complete tick."""
 
-    def __init__(self) -> None:
+    def __init__(self, counters: TickCounters | None = None, arrival: float = math.nan) -> None:
         self.sensors = np.zeros(N_SENSORS)
         self.vane: Any = None
         self.state: Any = None
         self.imu: Any = None
         self.time_usec = 0
         self.seq = 0  # number of HIL_SENSOR ticks taken in; a reset waits for one newer than its ACK
-        self.arrival = math.nan  # time.monotonic() of the last HIL_SENSOR
+        self.arrival = arrival  # time.monotonic() of the last HIL_SENSOR (NaN: none yet)
         self.valid = False  # sensors hold a complete, finite vector
-        self.counters = TickCounters()
+        self.counters = counters if counters is not None else TickCounters()  # kept across plant reconnects
 
     def update(self, msg: Any, now: float) -> bool:
         """Take one plant message in; True when it was a tick (HIL_SENSOR)."""
@@ -66,6 +76,7 @@ class VehicleState:
             self.state = msg
         elif kind == "HIL_SENSOR":
             self.imu = msg
+            self._count_samples(int(msg.time_usec))
             self.time_usec = int(msg.time_usec)
             self.seq += 1
             self.arrival = now
@@ -73,6 +84,16 @@ class VehicleState:
             self._fuse()
             return True
         return False
+
+    def _count_samples(self, time_usec: int) -> None:
+        c = self.counters
+        gap = time_usec - self.time_usec
+        if self.seq > 0 and gap > SAMPLE_PERIOD_US:
+            missing = gap // SAMPLE_PERIOD_US - 1  # the ticks between the last one and this one
+            c.samples_lost += missing
+            c.samples_expected += missing
+        # gap <= 0: a plant reset (time restarts at 0) or a re-sent tick: a new baseline, nothing lost
+        c.samples_expected += 1
 
     def _fuse(self) -> None:
         imu, vane, state = self.imu, self.vane, self.state

@@ -201,6 +201,12 @@ class Link:
                 sock = socket.create_connection((host, port), timeout=connect_timeout)
             except OSError as exc:
                 raise LinkError(f"tcp: cannot connect to {host}:{port}: {exc}") from None
+            if sock.getsockname() == sock.getpeername():
+                # Linux TCP self-connect: with nobody listening on a port of the ephemeral range, a connect that
+                # draws that same port as its source "succeeds" to itself (simultaneous open) and would read
+                # back its own packets as the peer's.
+                sock.close()
+                raise LinkError(f"tcp: cannot connect to {host}:{port}: nobody listening (connected to itself)")
             self._attach_stream(sock, (host, port))
 
     def _attach_stream(self, sock: socket.socket, peer: Address) -> None:

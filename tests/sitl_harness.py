@@ -1,0 +1,67 @@
+"""Child-process helpers shared by the SITL fault tests: the real plant process on its own, and /proc liveness."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+STARTUP_TIMEOUT_S = 300.0  # a cold numba cache compiles the plant's kernel in the child
+
+
+def alive(pid: int) -> bool:
+    """Running (not gone, not a zombie)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+class PlantProcess:
+    """`python -m sitl_plant.sitl_process` with stdout/stderr in files of `log_dir`; `port` once it listens."""
+
+    def __init__(self, log_dir: Path, *extra: str, port: int = 0, name: str = "plant") -> None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.stdout_path = log_dir / f"{name}.stdout"
+        self.stderr_path = log_dir / f"{name}.stderr"
+        args = [sys.executable, "-m", "sitl_plant.sitl_process", "--port", str(port), "--sensors", "perfect"]
+        args += ["--log-dir", str(log_dir), *extra]
+        with self.stdout_path.open("w") as out, self.stderr_path.open("w") as err:
+            env = dict(os.environ, PYTHONUNBUFFERED="1")
+            self.proc = subprocess.Popen(args, cwd=REPO, stdout=out, stderr=err, env=env, start_new_session=True)
+        self.port = self._wait_listening()
+
+    def _wait_listening(self) -> int:
+        end = time.monotonic() + STARTUP_TIMEOUT_S
+        while time.monotonic() < end:
+            for line in self.stdout_path.read_text().splitlines():
+                if " listening on tcp:" in line:
+                    return int(line.rsplit(":", 1)[1])
+            assert self.proc.poll() is None, f"plant exited: {self.stderr_path.read_text()[-3000:]}"
+            time.sleep(0.05)
+        raise AssertionError(f"plant did not listen: {self.stderr_path.read_text()[-3000:]}")
+
+    def kill(self) -> float:
+        """SIGKILL; returns the time.monotonic() of the kill."""
+        os.kill(self.proc.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        self.proc.wait(10)
+        return killed
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        return self.proc.returncode
+
+    def stderr(self) -> str:
+        return self.stderr_path.read_text()
