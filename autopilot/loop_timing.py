@@ -4,7 +4,8 @@
 - overruns: steps that started a whole period or more late (a period was lost);
 - compute: the step's own time, from taking the sensors to having sent the actuators;
 - latency: from the HIL_SENSOR's arrival (its receipt by the autopilot, not the plant's send) to the
-  HIL_ACTUATOR_CONTROLS answering it, only for steps that used a sensor sample not used before.
+  HIL_ACTUATOR_CONTROLS answering it, only for steps that used a sensor sample not used before;
+- reused: steps that had no new sample and flew the previous one again (a lost or late sample).
 Each series is a histogram of BIN_S bins up to RANGE_S (and the exact maximum), not a list of samples:
 its memory is fixed however long the service runs (a list would grow 1.4 MB per 10 minutes at 100 Hz),
 and p50/p99 come out to BIN_S. The exit summary covers the whole run; the periodic report, the samples
@@ -91,8 +92,10 @@ class LoopTiming:
         self.latency = Series()
         self.overruns = 0
         self.steps = 0
+        self.reused = 0
         self._overruns_mark = 0
         self._steps_mark = 0
+        self._reused_mark = 0
 
     def record(self, lateness_s: float, compute_s: float, latency_s: float | None, overrun: bool) -> None:
         self.steps += 1
@@ -100,6 +103,8 @@ class LoopTiming:
         self.compute.add(compute_s)
         if latency_s is not None:
             self.latency.add(latency_s)
+        else:
+            self.reused += 1
         if overrun:
             self.overruns += 1
 
@@ -107,7 +112,8 @@ class LoopTiming:
         """Short lines (each fits one STATUSTEXT) describing the timing."""
         steps = self.steps - (self._steps_mark if since_mark else 0)
         overruns = self.overruns - (self._overruns_mark if since_mark else 0)
-        out = [f"RT {steps} steps, {overruns} overruns"]
+        reused = self.reused - (self._reused_mark if since_mark else 0)
+        out = [f"RT {steps} steps, {overruns} overruns", f"RT {reused} steps on a reused sample"]
         for label, series in (("jitter", self.jitter), ("compute", self.compute), ("latency", self.latency)):
             s = series.stats_ms(since_mark)
             if s is not None:
@@ -119,3 +125,4 @@ class LoopTiming:
             s.mark()
         self._overruns_mark = self.overruns
         self._steps_mark = self.steps
+        self._reused_mark = self.reused
