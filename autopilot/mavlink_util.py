@@ -45,3 +45,24 @@ def clamp_int(value: float, lo: int, hi: int) -> int:
     if not math.isfinite(value):
         return lo
     return int(min(max(round(value), lo), hi))
+
+
+FLOAT32_MAX = 3.4028234663852886e38
+
+
+def clamp_float32_fields(msg: Any) -> Any:
+    """msg with every finite float field beyond float32's range clamped to +-FLT_MAX (NaN and inf encode as
+    they are): a telemetry value blown up by extreme sensor input must still encode, not lose the message."""
+    for name, kind in zip(msg.fieldnames, msg.fieldtypes, strict=True):
+        if kind != "float":
+            continue
+        value = getattr(msg, name)
+        if isinstance(value, list | tuple):
+            setattr(msg, name, [_clamp_f32(float(v)) for v in value])
+        else:
+            setattr(msg, name, _clamp_f32(float(value)))
+    return msg
+
+
+def _clamp_f32(value: float) -> float:
+    return max(-FLOAT32_MAX, min(FLOAT32_MAX, value)) if math.isfinite(value) else value

@@ -59,7 +59,12 @@ from autopilot.gcs_messages import GcsMessages
 from autopilot.loop_timing import LoopTiming, phase_correction
 from autopilot.maneuver import DIVERGENCE_RATE_RAD_S, ManeuverRunner
 from autopilot.maneuver_upload import UploadAssembler
-from autopilot.mavlink_util import AUTOPILOT_COMPONENT, AUTOPILOT_SYSTEM, statustext_messages
+from autopilot.mavlink_util import (
+    AUTOPILOT_COMPONENT,
+    AUTOPILOT_SYSTEM,
+    clamp_float32_fields,
+    statustext_messages,
+)
 from autopilot.param_protocol import ParamProtocol
 from autopilot.parameters import LAW_NAMES, ParameterError, ParameterSet, law_code
 from autopilot.plant_link import PlantLink
@@ -87,6 +92,14 @@ LOCKSTEP_FRESH_S = 1.0  # lockstep: plant data older than this is reported as ab
 # At --speed max that is several periods per sendto instead of one; at --speed 1 it delays each by 2 ms.
 # Realtime sends every period's at once: a later flush would be one more wake-up inside the timed loop.
 TELEMETRY_LINGER_S = 0.002
+# Realtime: GCS datagrams are read until this long before the control deadline, and for at most
+# GCS_READ_BUDGET_S of each period; the rest wait in the kernel's buffer, which drops what overflows. A flood
+# on the GCS port (parsing costs ~20 us a packet) must neither delay a period (one takes 1-2 ms) nor keep
+# the process busy all the time: SCHED_FIFO is throttled at 95 % of the CPU (sched_rt_runtime_us), which
+# would cost the loop 5 % of its periods.
+GCS_READ_MARGIN_S = 0.003
+GCS_READ_BUDGET_S = 0.004
+GCS_READS_PER_PASS = 16  # datagrams read, then handled, per pass of the loop: handling counts in the budget
 TLOG_FLUSH_S = 0.05  # the tlog is written to disk at most this often (a flush per period cost a system call)
 
 log = logging.getLogger("ndido.autopilot")
@@ -157,6 +170,7 @@ class AutopilotService:
         self._last_used_seq = 0
         self._last_tick_wall = -math.inf
         self._gcs_back_reported = True
+        self._gcs_read_s = 0.0  # realtime: time spent reading the GCS link in the current period
         self._error_log_budget = 20  # tracebacks logged for bad input before going quiet
         self._started = time.monotonic()
 
@@ -178,6 +192,9 @@ class AutopilotService:
             self.gcs.send(msg)
         except NoPeerError:
             pass  # udpin before a GCS spoke: nobody to tell
+        except OverflowError:  # a finite float beyond float32 (extreme sensor input): sent clamped to FLT_MAX
+            with contextlib.suppress(NoPeerError):
+                self.gcs.send(clamp_float32_fields(msg))
         except Exception:  # an unencodable field must cost one message, never the loop
             self._content_errors += 1
             self._log_exception("cannot send %s", msg.get_type())
@@ -223,11 +240,12 @@ class AutopilotService:
             held = self.gcs.held_deadline
             if held is not None:
                 wait = min(wait, max(0.0, held - now))
-            plant_ready, gcs_ready = self._wait(wait)
+            gcs_open = not self.realtime or self._gcs_read_s < GCS_READ_BUDGET_S
+            plant_ready, gcs_ready = self._wait(wait, gcs_open)
             if plant_ready:
                 self._service_plant()
             if gcs_ready:
-                self._service_gcs()
+                self._service_gcs_within_budget(deadline)
             now = time.monotonic()
             held = self.gcs.held_deadline
             if held is not None and now >= held:
@@ -236,6 +254,7 @@ class AutopilotService:
                 now = spin_until(deadline)  # returns at once unless the deadline is within the spin margin
                 if now >= deadline:
                     deadline = self._realtime_tick(now, deadline)
+                    self._gcs_read_s = 0.0
                     self.garbage.collect()  # the idle point: the next sample is most of a period away
             if now >= next_heartbeat:
                 next_heartbeat = max(next_heartbeat + HEARTBEAT_PERIOD_S, now)
@@ -248,10 +267,10 @@ class AutopilotService:
             self._housekeeping(now)
         return 0
 
-    def _wait(self, timeout: float) -> tuple[bool, bool]:
-        """Wait for either link to be readable; (plant ready, GCS ready). Polling only a ready link saves
-        a select per period, a few percent of a lockstep exchange."""
-        plant, gcs = self.plant.sockets(), self.gcs.sockets()
+    def _wait(self, timeout: float, gcs_open: bool = True) -> tuple[bool, bool]:
+        """Wait for either link to be readable (the GCS link only if gcs_open); (plant ready, GCS ready).
+        Polling only a ready link saves a select per period, a few percent of a lockstep exchange."""
+        plant, gcs = self.plant.sockets(), self.gcs.sockets() if gcs_open else []
         if not plant and not gcs:
             time.sleep(timeout)
             return False, False
@@ -269,8 +288,18 @@ class AutopilotService:
                 self._plant_content_errors += 1
                 self._log_exception("plant message %s", msg.get_type())
 
-    def _service_gcs(self) -> None:
-        for msg in self.gcs.receive():
+    def _service_gcs_within_budget(self, deadline: float) -> None:
+        if not self.realtime:
+            self._service_gcs()
+            return
+        start = time.monotonic()
+        self._service_gcs(
+            min(deadline - GCS_READ_MARGIN_S, start + GCS_READ_BUDGET_S - self._gcs_read_s), GCS_READS_PER_PASS
+        )
+        self._gcs_read_s += time.monotonic() - start
+
+    def _service_gcs(self, read_until: float | None = None, max_reads: int = 1024) -> None:
+        for msg in self.gcs.receive(read_until, max_reads):
             try:
                 self._on_gcs_message(msg)
             except Exception:

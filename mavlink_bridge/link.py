@@ -420,14 +420,18 @@ class Link:
             if messages or time.monotonic() >= deadline:
                 return messages
 
-    def receive(self) -> list[Any]:
+    def receive(self, deadline: float | None = None, max_reads: int = _MAX_READS_PER_POLL) -> list[Any]:
         """Every message readable now, without waiting: for a caller whose own select over sockets() found
-        this link ready (poll(0) would select once more). A tcpin accepts a waiting client first."""
+        this link ready (poll(0) would select once more). A tcpin accepts a waiting client first.
+
+        deadline (time.monotonic()) and max_reads: stop reading once it has passed (after at least one read) or
+        after max_reads reads, leaving the rest in the kernel's buffer for the next call: a flood must not hold
+        a realtime loop past its period."""
         if self._listener is not None:
             ready, _, _ = select.select([self._listener], [], [], 0.0)
             if ready:
                 self._accept_one()
-        return self._drain() if self._sock is not None else []
+        return self._drain(deadline, max_reads) if self._sock is not None else []
 
     def _accept_one(self) -> None:
         assert self._listener is not None
@@ -440,11 +444,13 @@ class Link:
         self._attach_stream(sock, (addr[0], addr[1]))
         self.stats.connections += 1
 
-    def _drain(self) -> list[Any]:
-        """Read everything ready on the data socket (not blocking) and parse all of it."""
+    def _drain(self, deadline: float | None = None, max_reads: int = _MAX_READS_PER_POLL) -> list[Any]:
+        """Read everything ready on the data socket (not blocking) and parse all of it (up to deadline)."""
         messages: list[Any] = []
         stream = self.kind in ("tcpin", "tcp")
-        for _ in range(_MAX_READS_PER_POLL):
+        for reads in range(max_reads):
+            if deadline is not None and reads and time.monotonic() >= deadline:
+                break
             sock = self._sock
             if sock is None:
                 break
