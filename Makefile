@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed-dev
 
-.PHONY: demo sim-demo test lint format bench database clean
+.PHONY: demo sim-demo test lint format bench database fuzz clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -51,6 +51,11 @@ test: $(STAMP)
 format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
+
+## fuzz: the coverage-guided fuzz target of the autopilot's GCS-message handling (atheris), FUZZ_RUNS inputs
+FUZZ_RUNS ?= 200000
+fuzz: $(STAMP)
+	$(BIN)/python fuzz/fuzz_gcs_messages.py -atheris_runs=$(FUZZ_RUNS)
 
 ## bench: performance benchmarks (figures and ratios, not pass/fail)
 bench: $(STAMP)
