@@ -117,7 +117,7 @@ class ManeuverRunner:
     # --- upload -----------------------------------------------------------------------------
 
     def uploading(self, upload_id: int, name: str) -> None:
-        self.loaded = None
+        """A new upload began; the maneuver loaded before stays loaded until this one completes and parses."""
         self.upload_id, self.name, self.index = upload_id, name, 0
         self._set(UPLOADING)
 
@@ -127,9 +127,13 @@ class ManeuverRunner:
         self._set(LOADED)
 
     def fail(self) -> None:
-        self.loaded = None
+        """The upload under way failed (or its file was refused): back to the maneuver loaded before, if any."""
         self.index = 0
-        self._set(FAILED)
+        if self.loaded is not None:
+            self.upload_id, self.name = self.loaded.upload_id, self.loaded.name
+            self._set(LOADED)
+        else:
+            self._set(FAILED)
 
     # --- flight -----------------------------------------------------------------------------
 

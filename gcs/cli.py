@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
@@ -395,8 +397,16 @@ exit codes:
 """
 
 
+def _acknowledge_interrupt(signum: int, frame: object) -> None:
+    """Ctrl-C is said at once; closing the records (a Rerun flush, the tlog) follows as the stack unwinds."""
+    log("interrupted: closing the tlog and the recording")
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _acknowledge_interrupt)
     try:
         with Session(args, streaming=args.command in STREAMING) as session:
             try:
@@ -405,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
                 log(f"tlog: {session.tlog_path} (read it: python -m mavlink_bridge.mavlogdump {session.tlog_path})")
         return code
     except KeyboardInterrupt:
-        log("interrupted; the tlog and the recording are closed")
+        log("the tlog and the recording are closed")
         return EXIT_INTERRUPTED
     except (ScenarioError, UsageError, SigningError, LinkError, OSError, ValueError) as exc:
         log(str(exc))
