@@ -74,7 +74,7 @@ from autopilot.vehicle_commands import VehicleCommands
 from autopilot.vehicle_config import VehicleConfig
 from autopilot.vehicle_state import VehicleState, airspeed_from_diff_pressure
 from mavlink_bridge.generated import ndido as mavlink
-from mavlink_bridge.link import Link, LinkError, NoPeerError
+from mavlink_bridge.link import Link, LinkError, NoPeerError, check_exposure
 from mavlink_bridge.signing import SigningError, load_key
 from mavlink_bridge.tlog import TlogRecorder
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, VehicleError
@@ -693,6 +693,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         startup_trim = config.trim(config.default)
         key = load_key(options.signing_key_file) if options.signing_key_file else None
+        exposed = check_exposure(options.gcs, options.allow_remote, signed=key is not None)
+        if exposed:
+            print(f"{PROG}: {exposed}", file=sys.stderr, flush=True)
         if log_dir is not None:
             recorder = TlogRecorder(log_dir / f"gcs-{stamp}.tlog", max_flush_delay_s=TLOG_FLUSH_S)
         gcs = Link.open(

@@ -34,7 +34,7 @@ from gcs.maneuver_flight import LAW_LABELS, ManeuverOutcome, fly
 from gcs.vehicle_link import CommandRefusedError, GcsError, VehicleLink, VehicleUnreachableError
 from mavlink_bridge.enums import enum_labels
 from mavlink_bridge.generated import ndido as mavlink
-from mavlink_bridge.link import LinkError
+from mavlink_bridge.link import LinkError, check_exposure
 from mavlink_bridge.signing import SigningError, load_key
 from mavlink_bridge.tlog import TlogRecorder
 from sitl_plant.aircraft.vehicle import load_vehicle
@@ -90,9 +90,14 @@ class Session:
 
     def __enter__(self) -> Session:
         key = load_key(self.args.signing_key_file) if self.args.signing_key_file else None
+        exposed = check_exposure(self.args.master, self.args.allow_remote, signed=key is not None)
+        if exposed:
+            log(exposed)
         self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
         self.tlog = TlogRecorder(self.tlog_path)
-        self.vehicle = VehicleLink.open(self.args.master, signing_key=key, tlog=self.tlog)
+        self.vehicle = VehicleLink.open(
+            self.args.master, signing_key=key, tlog=self.tlog, allow_remote=self.args.allow_remote
+        )
         self.vehicle.text_listeners.append(self._on_text)
         self.vehicle.listeners.append(self._on_message)
         if self._streaming and self.args.rerun != "none":
@@ -302,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--master", default=DEFAULT_MASTER, help="MAVLink connection string (default %(default)s)")
     p.add_argument("--signing-key-file", help="MAVLink 2 signing passphrase file (first line), as the vehicle's")
+    p.add_argument("--allow-remote", action="store_true", help="let --master name a non-loopback address")
     p.add_argument(
         "--rerun",
         default="auto",

@@ -82,13 +82,36 @@ def check_address(host: str, allow_remote: bool) -> str:
     """The host to use; refuses anything but loopback unless allow_remote (IPv4 only)."""
     if host == "localhost":
         return LOOPBACK
-    try:
-        is_loopback = ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        is_loopback = False  # a host name: may resolve anywhere
-    if not is_loopback and not allow_remote:
+    if not _is_loopback(host) and not allow_remote:  # a host name counts as remote: it may resolve anywhere
         raise LinkError(f"refusing non-loopback address {host!r}: pass allow_remote=True to use it deliberately")
     return host
+
+
+def check_exposure(spec: str, allow_remote: bool, signed: bool, flag: str = "--allow-remote") -> str | None:
+    """A command line's link spec checked before it is opened: LinkError for a non-loopback address without
+    allow_remote (naming the flag that allows it); with it, a warning to print when signing is off."""
+    try:
+        _, host, _ = spec.split(":")
+    except ValueError:
+        raise LinkError(f"bad link spec {spec!r}: expected KIND:HOST:PORT") from None
+    host = host or LOOPBACK
+    try:
+        check_address(host, allow_remote)
+    except LinkError:
+        raise LinkError(f"{spec}: {host} is not a loopback address; add {flag} to use it deliberately") from None
+    if _is_loopback(host) or signed:
+        return None
+    return (
+        f"WARNING: {spec} reaches beyond this machine and MAVLink signing is off: anyone who can reach it can "
+        "command the vehicle (give --signing-key-file)"
+    )
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 class _SocketWriter:

@@ -37,6 +37,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TextIO
 
+from mavlink_bridge.link import LinkError, check_exposure
 from sitl_plant.cli_arguments import nonnegative_int, port_number, speed_factor
 from sitl_plant.stop_flag import StopFlag
 
@@ -248,6 +249,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--gcs", type=_link_spec, default=DEFAULT_GCS, help=f"autopilot's GCS link (default {DEFAULT_GCS})"
     )
     parser.add_argument("--signing-key-file", type=Path, help="MAVLink 2 signing passphrase file for the GCS link")
+    parser.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="let --gcs name a non-loopback address (the vehicle is then reachable from the network)",
+    )
     parser.add_argument("--log-dir", type=Path, help="run directory (default runs/<timestamp>/)")
     parser.add_argument(
         "--plant-port",
@@ -281,6 +287,12 @@ def validate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         parser.error("--startup-timeout must be a positive number of seconds")
     if args.autopilot_cmd is not None and not shlex.split(args.autopilot_cmd):
         parser.error("the autopilot command is empty")
+    try:
+        exposed = check_exposure(args.gcs, args.allow_remote, signed=args.signing_key_file is not None)
+    except LinkError as exc:
+        parser.error(f"--gcs {exc}")
+    if exposed:
+        print(f"{PROG}: {exposed}", file=sys.stderr, flush=True)
 
 
 def run_directory(requested: Path | None) -> Path:
@@ -312,6 +324,7 @@ def autopilot_command(args: argparse.Namespace, endpoint: str, log_dir: Path) ->
     argv += ["--log-dir", str(log_dir), "--vehicle", args.vehicle]
     argv += ["--rig"] if args.rig else []
     argv += ["--signing-key-file", str(args.signing_key_file)] if args.signing_key_file else []
+    argv += ["--allow-remote"] if args.allow_remote else []
     return argv
 
 

@@ -928,6 +928,14 @@ def test_logs_are_written(sitl: Sitl) -> None:
 # --- separate instances ------------------------------------------------------------------------
 
 
+def test_a_non_loopback_gcs_link_needs_allow_remote(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "autopilot.service", "--gcs", "udpout:10.0.0.9:14550"],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "add --allow-remote" in proc.stderr
+
+
 def test_signing_rejects_unsigned_accepts_signed_and_survives_a_forged_timestamp(tmp_path: Path) -> None:
     key_file = tmp_path / "key.txt"
     key_file.write_text("ndido test passphrase\n")

@@ -142,6 +142,22 @@ def test_unreachable_vehicle_is_a_clear_error() -> None:
     assert time.monotonic() - started < 30
 
 
+def test_non_loopback_needs_allow_remote_and_warns_without_signing(tmp_path: Path) -> None:
+    refused = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "--master", "udpin:0.0.0.0:14550", "status"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert refused.returncode == 2 and "add --allow-remote" in refused.stderr
+    assert not (tmp_path / "runs").exists()  # refused before anything was opened or written
+    port = free_udp_port()
+    allowed = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "--allow-remote", "--master", f"udpin:0.0.0.0:{port}",
+         "--heartbeat-timeout", "0.5", "status"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert allowed.returncode == 3 and "WARNING" in allowed.stderr and "signing is off" in allowed.stderr
+
+
 def test_scenario_for_another_vehicle_is_refused(gcs: GcsRunner) -> None:
     proc = gcs.run("maneuver", "rig-aoa-pulse", "--no-progress")
     assert proc.returncode == 4

@@ -320,6 +320,7 @@ def test_autopilot_that_cannot_start(tmp_path):
         (["--signing-key-file", "/nonexistent/key"], "no such file"),
         (["--plant-port", "-1"], "0-65535"),
         (["--startup-timeout", "0"], "positive number of seconds"),
+        (["--gcs", "udpout:10.0.0.9:14550"], "add --allow-remote"),
     ],
 )
 def test_bad_options_exit_2(args, message, capsys, tmp_path):
