@@ -6,7 +6,6 @@ tests/test_mavlink_bridge_signing.py; this is the service end to end.)
 
 from __future__ import annotations
 
-import math
 import socket
 from collections.abc import Callable, Iterator
 
@@ -124,4 +123,3 @@ def _keyed_gcs_still_commands(rig: Sitl) -> None:
     gcs.link.mav.param_set_send(1, 1, PARAM.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
     echo = gcs.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == PARAM, 5.0)
     assert echo is not None and echo.param_value == pytest.approx(value)
-    assert not math.isnan(echo.param_value)
