@@ -48,6 +48,7 @@ from gcs.maneuver_flight import fly  # noqa: E402
 from gcs.rerun_sink import open_recording, send_default_blueprint  # noqa: E402
 from gcs.rerun_telemetry import RerunTelemetry  # noqa: E402
 from gcs.vehicle_link import GcsError, VehicleLink  # noqa: E402
+from mavlink_bridge.link import free_udp_port  # noqa: E402
 from mavlink_bridge.tlog import TlogRecorder  # noqa: E402
 from sitl_plant.aircraft.vehicle import load_vehicle  # noqa: E402
 
@@ -55,14 +56,6 @@ MANEUVERS = ("cobra", "split-s", "aoa-pulse", "climbing-turn")
 TARGET_RSS_MB_PER_10MIN = 1.0
 WARM_UP_S = 120.0  # RSS slope fitted after this: caches, numba, Rerun's buffers settle first
 HEARTBEAT_TIMEOUT_S = 300.0
-
-
-def free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def rss_mb(pid: int) -> float:

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import socket
 import subprocess
 import sys
 from datetime import UTC, datetime
@@ -26,17 +25,12 @@ from pathlib import Path
 from autopilot.scenario import ScenarioError, load_scenario, shipped_scenarios
 from gcs import cli as gcs_cli
 from gcs.maneuver_flight import LAW_LABELS
+from mavlink_bridge.link import free_udp_port
 from sitl_plant.cli_arguments import speed_factor
 
 PROG = "ndido-demo"
 STARTUP_TIMEOUT_S = 300.0  # a cold numba cache compiles the plant and the controller first
 STOP_TIMEOUT_S = 20.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -87,6 +87,13 @@ def check_address(host: str, allow_remote: bool) -> str:
     return host
 
 
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 free now (for a GCS link set up before either end binds it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((LOOPBACK, 0))
+        return s.getsockname()[1]
+
+
 def check_exposure(spec: str, allow_remote: bool, signed: bool, flag: str = "--allow-remote") -> str | None:
     """A command line's link spec checked before it is opened: LinkError for a non-loopback address without
     allow_remote (naming the flag that allows it); with it, a warning to print when signing is off."""

@@ -12,7 +12,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -25,16 +24,11 @@ from rrd_reading import component_rows, temporal_chunks, verify_rrd
 from test_sitl_end_to_end import Launcher  # the launcher harness, shared with the SITL's own end-to-end test
 
 import mavlink_bridge  # noqa: F401
+from mavlink_bridge.link import free_udp_port
 
 REPO = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.xdist_group("gcs-sitl")
 GCS_TIMEOUT_S = 120.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class GcsRunner:

@@ -13,7 +13,6 @@ import importlib.util
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,6 +22,8 @@ from pathlib import Path
 import pytest
 from test_sitl_end_to_end import Launcher
 
+from mavlink_bridge.link import free_udp_port
+
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("MAVProxy") is None or importlib.util.find_spec("serial") is None,
     reason="MAVProxy is not installed (pip install --no-deps mavproxy pyserial)",
@@ -30,12 +31,6 @@ pytestmark = pytest.mark.skipif(
 
 N_PARAMETERS = 21
 MAVPROXY_TIMEOUT_S = 60.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class MavProxy:

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from sitl_harness import alive
 
 import mavlink_bridge  # noqa: F401
 from mavlink_bridge.generated import ndido as mavlink
@@ -36,15 +37,6 @@ MANEUVER_TIMEOUT_S = 120.0
 # against the command over the same samples to 2.3e-8 relative (7.20568 deg/s both). 1e-3 relative
 # leaves room and still catches any real divergence of the two paths.
 RMSE_REL_TOL = 1e-3
-
-
-def alive(pid: int) -> bool:
-    """Running (not gone, not a zombie)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 class Gcs:

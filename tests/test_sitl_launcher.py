@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
+from sitl_harness import alive
 
 from ndido_sim import sitl_launcher
 
@@ -75,15 +76,6 @@ STAND_IN = textwrap.dedent(
     sys.exit(int(os.environ.get("STANDIN_EXIT_CODE", "0")))
     """
 )
-
-
-def alive(pid: int) -> bool:
-    """Running (not gone, not a zombie)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def wait_dead(pids: list[int], timeout: float = 5.0) -> list[int]:
