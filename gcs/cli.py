@@ -89,19 +89,28 @@ class Session:
         self._mode: int | None = None
 
     def __enter__(self) -> Session:
+        # Everything that can be refused is checked before anything is opened or written.
         key = load_key(self.args.signing_key_file) if self.args.signing_key_file else None
         exposed = check_exposure(self.args.master, self.args.allow_remote, signed=key is not None)
+        if self._streaming:
+            from gcs.rerun_sink import parse_sink
+
+            parse_sink(self.args.rerun)
         if exposed:
             log(exposed)
-        self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
-        self.tlog = TlogRecorder(self.tlog_path)
-        self.vehicle = VehicleLink.open(
-            self.args.master, signing_key=key, tlog=self.tlog, allow_remote=self.args.allow_remote
-        )
-        self.vehicle.text_listeners.append(self._on_text)
-        self.vehicle.listeners.append(self._on_message)
-        if self._streaming and self.args.rerun != "none":
-            self._open_rerun()
+        try:
+            self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
+            self.tlog = TlogRecorder(self.tlog_path)
+            self.vehicle = VehicleLink.open(
+                self.args.master, signing_key=key, tlog=self.tlog, allow_remote=self.args.allow_remote
+            )
+            self.vehicle.text_listeners.append(self._on_text)
+            self.vehicle.listeners.append(self._on_message)
+            if self._streaming and self.args.rerun != "none":
+                self._open_rerun()
+        except BaseException:
+            self.__exit__()
+            raise
         return self
 
     def _open_rerun(self) -> None:
@@ -129,12 +138,17 @@ class Session:
             self._mode = msg.custom_mode
 
     def __exit__(self, *exc: object) -> None:
-        if self.telemetry is not None:
-            self.telemetry.close()
-        if self.vehicle is not None:
-            self.vehicle.close()
-        if self.tlog is not None:
-            self.tlog.close()
+        # Each record is closed even if closing another fails (or a second Ctrl-C arrives meanwhile).
+        try:
+            if self.telemetry is not None:
+                self.telemetry.close()
+        finally:
+            try:
+                if self.vehicle is not None:
+                    self.vehicle.close()
+            finally:
+                if self.tlog is not None:
+                    self.tlog.close()
 
     def connect(self) -> VehicleLink:
         assert self.vehicle is not None
@@ -244,9 +258,14 @@ def cmd_setpoint(args: argparse.Namespace, session: Session) -> int:
     return EXIT_OK
 
 
-def cmd_maneuver(args: argparse.Namespace, session: Session) -> int:
+def load_maneuver_file(args: argparse.Namespace) -> None:
+    """Read and parse the scenario before the session opens anything: a bad file writes nothing."""
     text, source = scenario_text(args.scenario)
-    scenario = parse_scenario(text, source=source)
+    args.scenario_file = (text, source, parse_scenario(text, source=source))
+
+
+def cmd_maneuver(args: argparse.Namespace, session: Session) -> int:
+    text, source, scenario = args.scenario_file
     vehicle = session.connect()
     if args.law is not None:
         vehicle.command(mavlink.MAV_CMD_NDIDO_SET_LAW, LAW_CODES[args.law])
@@ -411,9 +430,12 @@ def _acknowledge_interrupt(signum: int, frame: object) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    previous_handler = None
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, _acknowledge_interrupt)
+        previous_handler = signal.signal(signal.SIGINT, _acknowledge_interrupt)
     try:
+        if args.command == "maneuver":
+            load_maneuver_file(args)
         with Session(args, streaming=args.command in STREAMING) as session:
             try:
                 code = args.func(args, session)
@@ -435,6 +457,9 @@ def main(argv: list[str] | None = None) -> int:
     except GcsError as exc:
         log(str(exc))
         return EXIT_UNREACHABLE
+    finally:
+        if previous_handler is not None:  # a caller (make demo's) gets its own Ctrl-C back
+            signal.signal(signal.SIGINT, previous_handler)
 
 
 if __name__ == "__main__":

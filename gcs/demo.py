@@ -19,6 +19,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -72,9 +73,15 @@ def main(argv: list[str] | None = None) -> int:
     rig = ", rig" if scenario.rig else ""
     where = f"{scenario.vehicle}{rig}, {args.law}, lockstep at --speed {_speed_text(args.speed)}"
     print(f"{PROG}: starting ndido-sitl ({where}); the first run compiles, about 20 s", file=sys.stderr)
-    with (out / "sitl.stdout").open("w") as sitl_out:
+    log_path = out / "sitl.stdout"
+    with log_path.open("w") as sitl_out:
         sitl = subprocess.Popen(sitl_cmd, stdout=sitl_out, stderr=subprocess.STDOUT, start_new_session=True)
         try:
+            if not _wait_started(sitl, log_path):
+                tail = log_path.read_text(errors="replace").splitlines()[-15:]
+                print(f"{PROG}: ndido-sitl exited with {sitl.returncode} while starting:", file=sys.stderr)
+                print("\n".join(f"  | {line}" for line in tail), file=sys.stderr)
+                return 1
             code = gcs_cli.main(
                 [
                     "--master", f"udpin:127.0.0.1:{port}", "--rerun", args.rerun, "--out", str(out),
@@ -88,14 +95,29 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
+def _wait_started(sitl: subprocess.Popen, log_path: Path) -> bool:
+    """Until the launcher reports both children (True), or exits (False): a SITL that cannot start is said at
+    once, not after the ground station's whole heartbeat timeout."""
+    deadline = time.monotonic() + STARTUP_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if "ndido-sitl: autopilot" in log_path.read_text(errors="replace"):
+            return True
+        if sitl.poll() is not None:
+            return False
+        time.sleep(0.1)
+    return sitl.poll() is None
+
+
 def _stop(sitl: subprocess.Popen) -> None:
-    if sitl.poll() is None:
-        os.killpg(sitl.pid, signal.SIGTERM)
-        try:
-            sitl.wait(timeout=STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            os.killpg(sitl.pid, signal.SIGKILL)
-            sitl.wait()
+    """SIGTERM to the SITL's process group; SIGKILL if it lingers, or if Ctrl-C comes while it stops."""
+    if sitl.poll() is not None:
+        return
+    os.killpg(sitl.pid, signal.SIGTERM)
+    try:
+        sitl.wait(timeout=STOP_TIMEOUT_S)
+    except (subprocess.TimeoutExpired, KeyboardInterrupt):
+        os.killpg(sitl.pid, signal.SIGKILL)
+        sitl.wait()
 
 
 def _where(out: Path, sink: str) -> None:
@@ -109,5 +131,14 @@ def _where(out: Path, sink: str) -> None:
     print("\n".join(lines), file=sys.stderr)
 
 
+def run(argv: list[str] | None = None) -> int:
+    """main, with Ctrl-C outside the ground station (while the SITL starts or stops) an exit of 130."""
+    try:
+        return main(argv)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; the SITL is stopped", file=sys.stderr)
+        return 130
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run())

@@ -15,6 +15,7 @@ datagrams leave NaN rows, which every metric skips, and ``coverage`` says how ma
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,6 +65,7 @@ class FlightRecord:
     start_ms: int | None = None
     state: int = mavlink.NDIDO_MANEUVER_STATE_IDLE
     time_in_maneuver_s: float = 0.0
+    started: bool = False  # a RUNNING status of this upload was seen
     samples: dict[int, Any] = field(default_factory=dict)  # NDIDO_FLIGHT_STATE by time_usec
     _starts: list[int] = field(default_factory=list)
 
@@ -91,8 +93,11 @@ class FlightRecord:
             self.state = msg.state
             self.time_in_maneuver_s = float(msg.time_in_maneuver)
             if msg.state == mavlink.NDIDO_MANEUVER_STATE_RUNNING:
+                self.started = True
                 self._starts.append(msg.time_boot_ms - round(msg.time_in_maneuver * 1000) + CONTROL_PERIOD_US // 1000)
-                self.start_ms = int(np.median(self._starts))
+                # The most common estimate: always one of them, so on the 10 ms grid (a median of an even
+                # number of disagreeing ones could fall between two periods and match no sample).
+                self.start_ms = Counter(self._starts).most_common(1)[0][0]
 
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(record (n + 1, N_TRUTH), setpoints (n, 3), surface commands (n, 6)); NaN where nothing arrived."""

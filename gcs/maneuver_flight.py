@@ -38,6 +38,9 @@ CHUNK_TIMEOUT_S = 1.0
 CHUNK_ATTEMPTS = 5
 LINK_LOST_S = 5.0  # no vehicle HEARTBEAT for this long during a maneuver: the link is lost
 TAIL_S = 0.5  # wall time to keep listening after the end, for the last periods' samples
+STALL_S = 20.0  # wall time without maneuver progress (2 Hz of sim time normally) before giving up
+COMMAND_RESENDS = 1  # a start whose ACK was lost, and that did not start, is sent once more
+START_EVIDENCE_S = 3.0  # how long a RUNNING status of our upload is waited for when the start's ACK is lost
 TRACKING_STREAMS = (
     mavlink.MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE,
     mavlink.MAVLINK_MSG_ID_NDIDO_OBSERVER,
@@ -105,7 +108,7 @@ def upload(vehicle: VehicleLink, text: bytes, upload_id: int, name: str) -> None
             raise vehicle.no_answer(f"upload: no acknowledgement of chunk {seq + 1}/{len(chunks)}")
         if ack.result not in (mavlink.NDIDO_UPLOAD_RESULT_CHUNK_OK, mavlink.NDIDO_UPLOAD_RESULT_COMPLETE):
             vehicle.pump(0.05)
-            reasons = vehicle.warnings_since(since)
+            reasons = vehicle.warnings_since(since, about=f"upload {upload_id}:")
             raise CommandRefusedError(reasons[-1] if reasons else f"upload refused (result {ack.result})")
 
 
@@ -146,12 +149,12 @@ def fly(
     upload_id = random.randint(1, 65535)
     record = FlightRecord(scenario, upload_id)
     vehicle.listeners.append(record.take)
-    request_streams(vehicle, CONTROL_PERIOD_US)
     try:
+        request_streams(vehicle, CONTROL_PERIOD_US)
         upload(vehicle, text.encode(), upload_id, scenario.name)
         law = active_law(vehicle)
         started = time.monotonic()
-        vehicle.command(mavlink.MAV_CMD_NDIDO_MANEUVER_START, upload_id)
+        start(vehicle, record)
         _follow(vehicle, record, progress)
         wall = time.monotonic() - started
         vehicle.wait_for(lambda m: False, TAIL_S)
@@ -162,17 +165,41 @@ def fly(
         restore_streams(vehicle)
 
 
+def start(vehicle: VehicleLink, record: FlightRecord) -> None:
+    """MAV_CMD_NDIDO_MANEUVER_START, sent once. It is deferred (IN_PROGRESS while the plant resets), and a
+    resend of a start under way would be refused as "reset under way" while the first one flies: so when no
+    ACK comes, the maneuver's own status decides whether it started, and only if it did not is it resent."""
+    for attempt in range(COMMAND_RESENDS + 1):
+        try:
+            vehicle.command(mavlink.MAV_CMD_NDIDO_MANEUVER_START, record.upload_id, attempts=1)
+            return
+        except VehicleUnreachableError:
+            if vehicle.wait_for(lambda m: record.started, START_EVIDENCE_S) is not None or record.started:
+                return
+            if attempt == COMMAND_RESENDS:
+                raise
+
+
 def _follow(vehicle: VehicleLink, record: FlightRecord, progress: bool) -> None:
     duration = record.scenario.duration_s
     bar = tqdm(total=duration, unit="s", desc=record.scenario.name, disable=not progress, bar_format=_BAR)
+    last_progress, progressed_at = -1.0, time.monotonic()
     try:
         while not record.finished:
             vehicle.pump(0.05)
             _advance(bar, min(record.time_in_maneuver_s, duration))
+            now = time.monotonic()
+            if record.time_in_maneuver_s != last_progress:
+                last_progress, progressed_at = record.time_in_maneuver_s, now
             if not vehicle.link_alive(LINK_LOST_S):
                 raise VehicleUnreachableError(
                     f"link lost: no HEARTBEAT from the vehicle for {LINK_LOST_S:g} s during the maneuver "
                     f"(at {record.time_in_maneuver_s:.2f} s of {duration:g} s)"
+                )
+            if now - progressed_at > STALL_S:
+                raise VehicleUnreachableError(
+                    f"the maneuver stalled: its time stayed at {record.time_in_maneuver_s:.2f} s for {STALL_S:g} s "
+                    "of wall time (a paused plant, or another ground station's upload replaced it)"
                 )
         _advance(bar, min(record.time_in_maneuver_s, duration))
     finally:

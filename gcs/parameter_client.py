@@ -86,7 +86,7 @@ def read(vehicle: VehicleLink, key: str | int) -> ParamValue:
         )
         if msg is not None:
             return _value(msg)
-        refused = vehicle.warnings_since(since)
+        refused = vehicle.warnings_since(since, about=name if index < 0 else f"index {index}")
         if refused:
             raise CommandRefusedError(f"parameter {key!r}: {refused[-1]}")
     raise vehicle.no_answer(f"parameter {key!r}: no answer from the vehicle")
@@ -104,7 +104,7 @@ def write(vehicle: VehicleLink, name: str, value: float) -> ParamValue:
             )
         )
         echo = vehicle.wait_for(lambda m: _is_param_value(m) and _name(m.param_id) == name, READ_TIMEOUT_S)
-        refused = vehicle.warnings_since(since)
+        refused = vehicle.warnings_since(since, about=name)
         if echo is not None:
             if float(np.float32(echo.param_value)) != wire:
                 reason = refused[-1] if refused else f"the vehicle kept {name} = {echo.param_value:g}"

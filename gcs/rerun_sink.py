@@ -68,14 +68,8 @@ def _save(recording: rr.RecordingStream, path: Path, why: str = "") -> str:
     return f"{why}recording to {path}; open it with: rerun {path}"
 
 
-def open_recording(
-    sink: str, default_dir: Path, application_id: str = "ndido-gcs"
-) -> tuple[rr.RecordingStream | None, str]:
-    """A new recording streaming to ``sink``, and a sentence saying where the data goes.
-
-    ``none`` returns ``(None, ...)``: ``RerunTelemetry(None, ...)`` and ``send_default_blueprint(None)`` do
-    nothing, so callers need no special case. Raises ``ValueError`` naming the allowed forms for a bad sink.
-    """
+def parse_sink(sink: str) -> tuple[str, str]:
+    """(kind, argument) of a --rerun value; ValueError naming the allowed forms when it is not one."""
     kind, _, arg = sink.strip().partition(":")
     kind = kind.lower()
     if kind not in ("spawn", "save", "connect", "serve", "none", "auto"):
@@ -85,7 +79,21 @@ def open_recording(
     if kind == "save" and not arg:
         raise ValueError(f"--rerun {sink!r}: save needs a path (save:PATH); use one of {SINK_FORMS}")
     if kind == "serve":
-        host, port = parse_serve_address(arg)  # validate before making a recording
+        parse_serve_address(arg)
+    return kind, arg
+
+
+def open_recording(
+    sink: str, default_dir: Path, application_id: str = "ndido-gcs"
+) -> tuple[rr.RecordingStream | None, str]:
+    """A new recording streaming to ``sink``, and a sentence saying where the data goes.
+
+    ``none`` returns ``(None, ...)``: ``RerunTelemetry(None, ...)`` and ``send_default_blueprint(None)`` do
+    nothing, so callers need no special case. Raises ``ValueError`` naming the allowed forms for a bad sink.
+    """
+    kind, arg = parse_sink(sink)
+    if kind == "serve":
+        host, port = parse_serve_address(arg)
     if kind == "none":
         return None, "Rerun disabled (--rerun none)"
 

@@ -35,6 +35,7 @@ import numpy as np
 import rerun as rr
 
 import mavlink_bridge  # noqa: F401  (first: makes pymavlink MAVLink 2 before anything imports mavutil)
+from gcs.vehicle_link import StatusTextAssembler
 from mavlink_bridge.generated import ndido as mavlink
 
 SIM_TIMELINE = "sim_time"
@@ -64,6 +65,7 @@ ATTITUDE_ACTUAL = "/plots/attitude/actual"
 
 BATCH_WALL_S = 0.2  # buffer at most this much wall time per batch: ~100x cheaper than one rr.log per sample
 MAX_PENDING_ROWS = 4096  # and at most this many rows (lockstep at --speed max: a lot of sim time per wall second)
+CLOSE_FLUSH_S = 1.0  # longest wait for the sinks on close (a file takes milliseconds)
 TRAIL_POINTS = 600  # 2 min of path at GLOBAL_POSITION_INT's default 5 Hz
 TRAIL_MIN_PERIOD_S = 0.2  # sim time between trail points, so a fast position stream does not blow up the trail
 VELOCITY_ARROW_S = 1.0  # the velocity arrow is the distance flown in this time
@@ -171,6 +173,7 @@ class RerunTelemetry:
         self._law: int | None = None
         self._maneuver_state: int | None = None
         self._buffers: dict[int, _Buffer] = {}
+        self._texts = StatusTextAssembler()
         self._handlers = {
             mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._on_attitude_quaternion,
             mavlink.MAVLINK_MSG_ID_ATTITUDE: self._on_attitude,
@@ -229,12 +232,19 @@ class RerunTelemetry:
         self._oldest_wall_s = None
 
     def close(self) -> None:
-        """Flush, then end the recording: its sinks get everything and a file sink writes its footer."""
+        """Flush, then end the recording: its sinks get everything and a file sink writes its footer.
+
+        The flush is bounded: to a viewer that has gone (a closed window, nothing at a connect: URL) Rerun's
+        own default would wait forever, inside native code where Ctrl-C cannot reach it."""
         if self.recording is None:
             return
         self.flush()
-        self.recording.flush()
-        self.recording.disconnect()
+        try:
+            self.recording.flush(timeout_sec=CLOSE_FLUSH_S)
+        except (RuntimeError, TimeoutError, OSError):
+            pass  # a sink that is gone keeps what it had: nothing more can reach it
+        finally:
+            self.recording.disconnect()
 
     # --- buffering ------------------------------------------------------------------------------
 
@@ -355,12 +365,9 @@ class RerunTelemetry:
             self._critical = critical
 
     def _on_statustext(self, m: Any, wall_s: float) -> None:
-        text = (
-            m.text.rstrip("\x00")
-            if isinstance(m.text, str)
-            else bytes(m.text).rstrip(b"\x00").decode("ascii", "replace")
-        )
-        self.log_event(text, wall_s, SEVERITY_LEVELS[min(max(m.severity, 0), 7)])
+        text = self._texts.add(m)  # a long text comes in 50-character chunks: logged once, whole
+        if text is not None:
+            self.log_event(text, wall_s, SEVERITY_LEVELS[min(max(m.severity, 0), 7)])
 
     def _on_command_ack(self, m: Any, wall_s: float) -> None:
         command = mavlink.enums["MAV_CMD"].get(m.command)

@@ -33,6 +33,14 @@ class Setpoint:
     values: tuple[float, float, float]  # SI: rad/s | rad | m/s, rad, rad
     label: str
 
+    @property
+    def message_name(self) -> str:
+        """The MAVLink message that carries it (the vehicle names it in a refusal)."""
+        return {
+            mavlink.NDIDO_SETPOINT_KIND_RATES: "SET_ATTITUDE_TARGET",
+            mavlink.NDIDO_SETPOINT_KIND_AERO_ANGLES: "NDIDO_AERO_ANGLE_TARGET",
+        }.get(self.kind, "NDIDO_TRAJECTORY_TARGET")
+
     def message(self, thrust: float | None) -> Any:
         """thrust: a fraction of maximum for rates, newtons for aero angles (None: keep the current)."""
         a, b, c = self.values
@@ -90,7 +98,7 @@ def send_setpoint(vehicle: VehicleLink, setpoint: Setpoint, thrust: float | None
             for msg in vehicle.pump(0.05):
                 if setpoint.flown_in(msg):
                     return
-            refused = vehicle.warnings_since(since)
+            refused = vehicle.warnings_since(since, about=setpoint.message_name + " refused")
             if refused:
                 raise CommandRefusedError(refused[-1])
     raise vehicle.no_answer(f"{setpoint.label}: the vehicle never showed it in NDIDO_FLIGHT_STATE")

@@ -221,9 +221,15 @@ class VehicleLink:
         except NoPeerError as exc:
             raise VehicleUnreachableError(f"cannot send to the vehicle on {self.master}: {exc}") from exc
 
-    def warnings_since(self, since_s: float) -> list[str]:
-        """STATUSTEXT of warning severity or worse received since a monotonic time (refusal reasons)."""
-        return [text for t, sev, text in self.texts if t >= since_s and sev <= mavlink.MAV_SEVERITY_WARNING]
+    def warnings_since(self, since_s: float, about: str | None = None) -> list[str]:
+        """STATUSTEXT of warning severity or worse received since a monotonic time, those containing `about`
+        when given: a refusal's reason names what it refuses, and other texts (a failsafe, another
+        ground station's refusals) must not be taken for it."""
+        return [
+            text
+            for t, sev, text in self.texts
+            if t >= since_s and sev <= mavlink.MAV_SEVERITY_WARNING and (about is None or about in text)
+        ]
 
     def command(
         self,
@@ -263,7 +269,7 @@ class VehicleLink:
     def _refusal(self, command: int, result: int, since_s: float) -> str:
         """The refusal, with the vehicle's reason: its STATUSTEXT (sent just before the ACK) of warning
         severity or worse."""
-        reasons = self.warnings_since(since_s)
+        reasons = self.warnings_since(since_s, about=command_name(command).removeprefix("MAV_CMD_"))
         why = f" ({reasons[-1]})" if reasons else ""
         return f"{command_name(command)}: {RESULT_NAMES.get(result, result)}{why}"
 
@@ -286,7 +292,14 @@ def _is_vehicle_heartbeat(msg: Any) -> bool:
 
 
 def _is_ack(msg: Any, command: int) -> bool:
-    return msg.get_type() == "COMMAND_ACK" and msg.command == command and msg.get_srcSystem() == VEHICLE_SYSTEM
+    """The vehicle's ACK of our command (behind a router other clients' ACKs pass by too)."""
+    return (
+        msg.get_type() == "COMMAND_ACK"
+        and msg.command == command
+        and msg.get_srcSystem() == VEHICLE_SYSTEM
+        and msg.target_system in (0, GCS_SYSTEM)
+        and msg.target_component in (0, GCS_COMPONENT)
+    )
 
 
 def _in_progress(msg: Any) -> bool:

@@ -3,14 +3,33 @@
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import IO
 
 REPO = Path(__file__).resolve().parent.parent
 STARTUP_TIMEOUT_S = 300.0  # a cold numba cache compiles the plant's kernel in the child
+
+
+def read_until(stream: IO[str], fragment: str, timeout: float) -> float | None:
+    """Read a child's text pipe line by line until a line holds `fragment`; the monotonic time it came, or None
+    at the timeout or at the end of the stream (a child that died). Never blocks past the timeout waiting for
+    a line to start (a line begun is read to its end)."""
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        ready, _, _ = select.select([stream], [], [], left)
+        if not ready:
+            return None
+        line = stream.readline()
+        if not line:
+            return None
+        if fragment in line:
+            return time.monotonic()
+    return None
 
 
 def alive(pid: int) -> bool:

@@ -190,7 +190,8 @@ CASES = [
          no_ack(mavlink.MAV_CMD_DO_SET_MODE)),
     Case("another component's command", command(mavlink.MAV_CMD_NDIDO_SET_LAW, 0, target=(1, 50)),
          no_ack(mavlink.MAV_CMD_NDIDO_SET_LAW)),
-    Case("another component's setpoint", aero(0.1, target=(1, 50)), lambda gcs: True),
+    Case("another component's setpoint", aero(0.1, target=(1, 50)),
+         lambda gcs: gcs.wait_statustext("NDIDO_AERO_ANGLE_TARGET", 1.0) is None),  # ignored: not even refused
     Case("another system's PARAM_SET", param_set("NDO_L_R", 5.0, target=(2, 1)),
          lambda gcs: gcs.wait_for(lambda m: m.get_type() == "PARAM_VALUE", 1.0) is None),
 ]  # fmt: skip

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rrd_reading import component_rows, temporal_chunks, verify_rrd
+from sitl_harness import read_until
 from test_sitl_end_to_end import Launcher  # the launcher harness, shared with the SITL's own end-to-end test
 
 import mavlink_bridge  # noqa: F401
@@ -62,9 +63,10 @@ def gcs(tmp_path_factory) -> GcsRunner:
         launcher.wait_started()
         runner = GcsRunner(port, work)
         deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline:  # the autopilot warms up before its first heartbeat
-            if runner.run("--heartbeat-timeout", "2", "status").returncode == 0:
-                break
+        answered = False
+        while not answered and time.monotonic() < deadline:  # the autopilot warms up before its first heartbeat
+            answered = runner.run("--heartbeat-timeout", "2", "status").returncode == 0
+        assert answered, f"the SITL never answered a status: {launcher.stderr_path.read_text()[-3000:]}"
         yield runner
     finally:
         assert launcher.stop() == 0
@@ -252,16 +254,11 @@ def test_ctrl_c_during_a_maneuver_is_quick_and_leaves_whole_records(gcs: GcsRunn
     )  # fmt: skip
     try:
         assert proc.stderr is not None
-        for line in proc.stderr:
-            if "maneuver split-s started" in line:
-                break
+        assert read_until(proc.stderr, "maneuver split-s started", GCS_TIMEOUT_S) is not None, "never started"
         proc.send_signal(signal.SIGINT)
         sent = time.monotonic()
-        acknowledged = math.inf
-        for line in proc.stderr:
-            if "interrupted" in line:
-                acknowledged = time.monotonic() - sent
-                break
+        said = read_until(proc.stderr, "interrupted", 30.0)
+        acknowledged = math.inf if said is None else said - sent
         rest = proc.communicate(timeout=30)[1]
         exited = time.monotonic() - sent
     finally:
@@ -289,6 +286,7 @@ def test_lost_link_during_a_maneuver_exits_3_with_whole_records(tmp_path: Path) 
     launcher = Launcher(port, tmp_path / "sitl", speed="1")
     rrd, tlog = tmp_path / "lost.rrd", tmp_path / "lost.tlog"
     runner = GcsRunner(port, tmp_path)
+    proc = None
     try:
         launcher.wait_started()
         proc = subprocess.Popen(
@@ -297,12 +295,11 @@ def test_lost_link_during_a_maneuver_exits_3_with_whole_records(tmp_path: Path) 
             cwd=tmp_path, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert proc.stderr is not None
-        for line in proc.stderr:
-            if "maneuver cobra started" in line:
-                break
+        assert read_until(proc.stderr, "maneuver cobra started", GCS_TIMEOUT_S) is not None, "never started"
         time.sleep(1.0)
     finally:
         launcher.stop()
+    assert proc is not None
     rest = proc.communicate(timeout=60)[1]
     assert proc.returncode == 3, rest[-2000:]
     assert "link lost" in rest
