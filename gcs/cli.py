@@ -1,7 +1,8 @@
 """``ndido-gcs``: the ground station's command line (MAVProxy's conventions: connection strings, subcommands).
 
-    ndido-gcs [--master udpin:127.0.0.1:14550] [--signing-key-file F] [--rerun auto|spawn|save:PATH|...]
-              [--tlog PATH] COMMAND ...
+    ndido-gcs [--master udpin:127.0.0.1:14550] [--signing-key-file F] [--allow-remote]
+              [--rerun auto|spawn|save:PATH|connect[:URL]|serve[:HOST:PORT]|none] [--out DIR] [--tlog PATH]
+              [--heartbeat-timeout S] COMMAND ...
 
 Every session writes a tlog (both directions, readable by ``python -m mavlink_bridge.mavlogdump``),
 by default ``runs/<UTC timestamp>/gcs.tlog``; the streaming commands (``maneuver``, ``watch``) also
@@ -30,9 +31,9 @@ import mavlink_bridge  # noqa: F401  (MAVLINK20 before pymavlink.mavutil)
 from autopilot.scenario import ScenarioError, parse_scenario, scenario_text, shipped_scenarios
 from autopilot.tracking_metrics import format_metrics
 from gcs import parameter_client, setpoints
-from gcs.maneuver_flight import LAW_LABELS, ManeuverOutcome, fly
+from gcs.maneuver_flight import ManeuverOutcome, fly
 from gcs.vehicle_link import CommandRefusedError, GcsError, VehicleLink, VehicleUnreachableError
-from mavlink_bridge.enums import enum_labels
+from gcs.vehicle_names import LAW_NAMES, MODE_NAMES, SYSTEM_STATE_NAMES
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.link import LinkError, check_exposure
 from mavlink_bridge.signing import SigningError, load_key
@@ -44,23 +45,10 @@ PROG = "ndido-gcs"
 EXIT_OK, EXIT_NOT_COMPLETED, EXIT_USAGE, EXIT_UNREACHABLE, EXIT_REFUSED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 DEFAULT_MASTER = "udpin:127.0.0.1:14550"
 HEARTBEAT_TIMEOUT_S = 10.0
-MODE_CODES = {
-    "hold": mavlink.NDIDO_CUSTOM_MODE_HOLD,
-    "rates": mavlink.NDIDO_CUSTOM_MODE_RATES,
-    "aero-angles": mavlink.NDIDO_CUSTOM_MODE_AERO_ANGLES,
-    "trajectory": mavlink.NDIDO_CUSTOM_MODE_TRAJECTORY,
-}
-MODE_NAMES = {
-    mavlink.NDIDO_CUSTOM_MODE_HOLD: "hold",
-    mavlink.NDIDO_CUSTOM_MODE_RATES: "rates",
-    mavlink.NDIDO_CUSTOM_MODE_AERO_ANGLES: "aero-angles",
-    mavlink.NDIDO_CUSTOM_MODE_TRAJECTORY: "trajectory",
-    mavlink.NDIDO_CUSTOM_MODE_MANEUVER: "maneuver",
-    mavlink.NDIDO_CUSTOM_MODE_FAILSAFE: "failsafe",
-}
-LAW_CODES = {label: code for code, label in LAW_LABELS.items()}
+SETTABLE_MODES = ("hold", "rates", "aero-angles", "trajectory")  # maneuver and failsafe are entered, not set
+MODE_CODES = {name: code for code, name in MODE_NAMES.items() if name in SETTABLE_MODES}
+LAW_CODES = {name: code for code, name in LAW_NAMES.items()}
 FORCE_DISARM_MAGIC = 21196
-STATE_NAMES = {value: name.lower() for value, name in enum_labels("MAV_STATE").items()}
 
 
 class UsageError(ValueError):
@@ -184,9 +172,9 @@ def cmd_status(args: argparse.Namespace, session: Session) -> int:
         "component": hb.get_srcComponent(),
         "type": "fixed-wing" if hb.type == mavlink.MAV_TYPE_FIXED_WING else str(hb.type),
         "mode": MODE_NAMES.get(hb.custom_mode, str(hb.custom_mode)),
-        "law": LAW_LABELS.get(round(law.value), str(law.value)),
+        "law": LAW_NAMES.get(round(law.value), str(law.value)),
         "armed": bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
-        "system_status": STATE_NAMES.get(hb.system_status, str(hb.system_status)),
+        "system_status": SYSTEM_STATE_NAMES.get(hb.system_status, str(hb.system_status)),
         "link_received": vehicle.quality.received,
         "link_lost": vehicle.quality.lost,
         "link_quality_percent": vehicle.quality.percent,
@@ -310,7 +298,7 @@ def cmd_watch(args: argparse.Namespace, session: Session) -> int:
 # --- the parser ---------------------------------------------------------------------------------
 
 
-def _interval_fraction(text: str) -> float:
+def _throttle_fraction(text: str) -> float:
     value = finite_number(text)
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"{text}: a throttle is a fraction of maximum thrust, 0..1")
@@ -335,7 +323,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="session folder for the tlog and the .rrd (default runs/<UTC timestamp>/)")
     p.add_argument("--tlog", help="tlog path (default <session folder>/gcs.tlog)")
     p.add_argument(
-        "--heartbeat-timeout", type=finite_number, default=HEARTBEAT_TIMEOUT_S, help="s to wait for the vehicle"
+        "--heartbeat-timeout",
+        type=finite_number,
+        default=HEARTBEAT_TIMEOUT_S,
+        help="s to wait for the vehicle's first HEARTBEAT (default %(default)g)",
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -372,7 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("rates", help="fly body rates (deg/s)")
     for axis in ("p", "q", "r"):
         s.add_argument(f"--{axis}", type=finite_number, default=0.0, help=f"{axis}, deg/s (default 0)")
-    s.add_argument("--throttle", type=_interval_fraction, help="throttle 0..1 (default: keep)")
+    s.add_argument("--throttle", type=_throttle_fraction, help="throttle 0..1 (default: keep)")
     s.set_defaults(func=cmd_setpoint)
     s = sub.add_parser("aero-angles", help="fly alpha, beta, mu (deg)")
     s.add_argument("--alpha", type=finite_number, required=True, help="angle of attack, deg")

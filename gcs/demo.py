@@ -25,7 +25,7 @@ from pathlib import Path
 
 from autopilot.scenario import ScenarioError, load_scenario, shipped_scenarios
 from gcs import cli as gcs_cli
-from gcs.maneuver_flight import LAW_LABELS
+from gcs.vehicle_names import LAW_NAMES
 from mavlink_bridge.link import free_udp_port
 from sitl_plant.cli_arguments import speed_factor
 
@@ -41,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog='make demo ARGS="--maneuver split-s --law ndi --speed 4"',
     )
     p.add_argument("--maneuver", default="cobra", help=f"{', '.join(shipped_scenarios())} or a .toml path")
-    p.add_argument("--law", default="ndi-do", choices=tuple(LAW_LABELS.values()))
+    p.add_argument("--law", default="ndi-do", choices=tuple(LAW_NAMES.values()))
     p.add_argument("--speed", type=speed_factor, default=1.0, help="sim time per wall time: 1 (default), N or max")
     p.add_argument("--rerun", default="auto", help="as ndido-gcs --rerun (default auto: viewer or .rrd)")
     p.add_argument("--sensors", choices=("perfect", "realistic"), default="realistic")

@@ -37,12 +37,11 @@ from autopilot.tracking_metrics import (
     T_TIME,
     tracking_metrics,
 )
-from mavlink_bridge.enums import enum_labels
+from gcs.vehicle_names import MANEUVER_STATE_NAMES
 from mavlink_bridge.generated import ndido as mavlink
 from sitl_plant.aircraft.vehicle import load_vehicle
 
-CONTROL_PERIOD_US = 10_000
-STATE_NAMES = {value: name.lower() for value, name in enum_labels("NDIDO_MANEUVER_STATE").items()}
+CONTROL_PERIOD_US = 10_000  # the vehicle's control period (autopilot.controller.CONTROL_PERIOD_S)
 _FIELDS = (
     (T_SPEED, "airspeed"),
     (T_ALPHA, "alpha"),
@@ -74,7 +73,7 @@ class FlightRecord:
 
     @property
     def state_name(self) -> str:
-        return STATE_NAMES.get(self.state, str(self.state))
+        return MANEUVER_STATE_NAMES.get(self.state, str(self.state))
 
     @property
     def finished(self) -> bool:

@@ -31,6 +31,7 @@ from gcs.vehicle_link import (
     VehicleLink,
     VehicleUnreachableError,
 )
+from gcs.vehicle_names import LAW_NAMES
 from mavlink_bridge.generated import ndido as mavlink
 
 CHUNK_BYTES = 200
@@ -47,7 +48,6 @@ TRACKING_STREAMS = (
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
 )
-LAW_LABELS = {mavlink.NDIDO_LAW_NDI: "ndi", mavlink.NDIDO_LAW_NDI_DO: "ndi-do", mavlink.NDIDO_LAW_INDI: "indi"}
 
 
 @dataclass
@@ -136,7 +136,7 @@ def restore_streams(vehicle: VehicleLink) -> None:
 
 def active_law(vehicle: VehicleLink) -> str:
     msg = vehicle.wait_for(lambda m: m.get_type() == "NDIDO_OBSERVER", 2.0)
-    return LAW_LABELS.get(msg.law, str(msg.law)) if msg is not None else "unknown"
+    return LAW_NAMES.get(msg.law, str(msg.law)) if msg is not None else "unknown"
 
 
 def fly(

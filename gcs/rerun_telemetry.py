@@ -36,6 +36,7 @@ import rerun as rr
 
 import mavlink_bridge  # noqa: F401  (first: makes pymavlink MAVLink 2 before anything imports mavutil)
 from gcs.vehicle_link import StatusTextAssembler
+from gcs.vehicle_names import LAW_NAMES, MANEUVER_STATE_NAMES, MODE_NAMES
 from mavlink_bridge.generated import ndido as mavlink
 
 SIM_TIMELINE = "sim_time"
@@ -73,24 +74,6 @@ EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius: the plant's flat-earth c
 
 DEG = 180.0 / math.pi
 
-MODE_NAMES = {
-    mavlink.NDIDO_CUSTOM_MODE_HOLD: "HOLD",
-    mavlink.NDIDO_CUSTOM_MODE_RATES: "RATES",
-    mavlink.NDIDO_CUSTOM_MODE_AERO_ANGLES: "AERO_ANGLES",
-    mavlink.NDIDO_CUSTOM_MODE_TRAJECTORY: "TRAJECTORY",
-    mavlink.NDIDO_CUSTOM_MODE_MANEUVER: "MANEUVER",
-    mavlink.NDIDO_CUSTOM_MODE_FAILSAFE: "FAILSAFE",
-}
-LAW_NAMES = {mavlink.NDIDO_LAW_NDI: "NDI", mavlink.NDIDO_LAW_NDI_DO: "NDI-DO", mavlink.NDIDO_LAW_INDI: "INDI"}
-MANEUVER_STATE_NAMES = {
-    mavlink.NDIDO_MANEUVER_STATE_IDLE: "IDLE",
-    mavlink.NDIDO_MANEUVER_STATE_UPLOADING: "UPLOADING",
-    mavlink.NDIDO_MANEUVER_STATE_LOADED: "LOADED",
-    mavlink.NDIDO_MANEUVER_STATE_RUNNING: "RUNNING",
-    mavlink.NDIDO_MANEUVER_STATE_COMPLETED: "COMPLETED",
-    mavlink.NDIDO_MANEUVER_STATE_ABORTED: "ABORTED",
-    mavlink.NDIDO_MANEUVER_STATE_FAILED: "FAILED",
-}
 # MAV_SEVERITY 0..7 (EMERGENCY..DEBUG) to Rerun's TextLogLevel.
 SEVERITY_LEVELS = ("CRITICAL", "CRITICAL", "CRITICAL", "ERROR", "WARN", "INFO", "INFO", "DEBUG")
 ACK_OK = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
@@ -335,7 +318,8 @@ class RerunTelemetry:
         self._buffer(m.get_msgId(), sim_s, wall_s, (*m.x_c, *m.omega_c, *m.d_hat))
         if m.law != self._law:
             if self._law is not None:
-                self.log_event(f"law {LAW_NAMES.get(self._law, self._law)} -> {LAW_NAMES.get(m.law, m.law)}", wall_s)
+                old, new = (LAW_NAMES.get(law, str(law)).upper() for law in (self._law, m.law))
+                self.log_event(f"law {old} -> {new}", wall_s)
             self._law = m.law
 
     # --- events ---------------------------------------------------------------------------------
@@ -344,8 +328,8 @@ class RerunTelemetry:
         if m.type == mavlink.MAV_TYPE_GCS or m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
             return  # another ground station's heartbeat, not the vehicle's
         if m.custom_mode != self._mode:
-            new = MODE_NAMES.get(m.custom_mode, str(m.custom_mode))
-            old = "" if self._mode is None else f"{MODE_NAMES.get(self._mode, str(self._mode))} -> "
+            new = MODE_NAMES.get(m.custom_mode, str(m.custom_mode)).upper()
+            old = "" if self._mode is None else f"{MODE_NAMES.get(self._mode, str(self._mode)).upper()} -> "
             failsafe = m.custom_mode == mavlink.NDIDO_CUSTOM_MODE_FAILSAFE
             self.log_event(
                 f"{'FAILSAFE: ' if failsafe else ''}mode {old}{new}", wall_s, "CRITICAL" if failsafe else "INFO"
@@ -384,7 +368,7 @@ class RerunTelemetry:
             if isinstance(m.name, str)
             else bytes(m.name).rstrip(b"\x00").decode("ascii", "replace")
         )
-        state = MANEUVER_STATE_NAMES.get(m.state, str(m.state))
+        state = MANEUVER_STATE_NAMES.get(m.state, str(m.state)).upper()
         level = "ERROR" if m.state == mavlink.NDIDO_MANEUVER_STATE_FAILED else "INFO"
         self.log_event(f"maneuver {name} {state}", wall_s, level, sim_time_s=m.time_boot_ms * 1e-3)
 

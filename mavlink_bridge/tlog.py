@@ -11,7 +11,10 @@ What we change on the way in:
   alone would leave the "signed" incompat flag set, and the flag is covered by the CRC, so we clear
   the flag and recompute the CRC with the message's CRC_EXTRA. A signed packet whose message ID is
   not in our dialect has no known CRC_EXTRA and is skipped (counted in `skipped_unknown_signed`).
-Every record is flushed as it is written, so a crash loses at most the packet being written.
+Flushing: a Link flushes once per received batch (one poll's drain) and once per sent batch; a recorder
+made with `max_flush_delay_s` (the SITL's, at thousands of packets a second) flushes at most that often.
+A process killed mid-write leaves a truncated last record, which readers stop at; nothing before it is lost
+beyond the unflushed tail (one batch, or at most `max_flush_delay_s` of traffic).
 """
 
 from __future__ import annotations
