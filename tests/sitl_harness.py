@@ -16,19 +16,29 @@ STARTUP_TIMEOUT_S = 300.0  # a cold numba cache compiles the plant's kernel in t
 
 
 def read_until(stream: IO[str], fragment: str, timeout: float) -> float | None:
-    """Read a child's text pipe line by line until a line holds `fragment`; the monotonic time it came, or None
-    at the timeout or at the end of the stream (a child that died). Never blocks past the timeout waiting for
-    a line to start (a line begun is read to its end)."""
+    """Read a child's pipe line by line until a line holds `fragment`; the monotonic time it came, or None at
+    the timeout or the end of the stream (a child that died).
+
+    Reads the file descriptor a byte at a time, never the text wrapper: a buffered readline could pull later
+    lines into the wrapper's buffer, where select() no longer sees them (the wait would then last until the
+    child next writes), and nothing past the matched line is consumed, so communicate() still gets the rest.
+    """
+    fd = stream.fileno()
     deadline = time.monotonic() + timeout
+    line = bytearray()
     while (left := deadline - time.monotonic()) > 0:
-        ready, _, _ = select.select([stream], [], [], left)
+        ready, _, _ = select.select([fd], [], [], left)
         if not ready:
             return None
-        line = stream.readline()
-        if not line:
+        byte = os.read(fd, 1)
+        if not byte:
             return None
-        if fragment in line:
+        if byte != b"\n":
+            line += byte
+            continue
+        if fragment in line.decode(errors="replace"):
             return time.monotonic()
+        line.clear()
     return None
 
 

@@ -383,12 +383,16 @@ def test_autopilot_sigkill_stops_the_lockstep_plant_which_says_why_and_ndido_sit
     assert "was killed by signal SIGKILL" in launcher.stderr_path.read_text()
     # The plant says why it stopped, and its sim time stood still from the disconnect to its own stop.
     plant_log = _whole_lines(run / "plant.log")
-    gone = next(x for x in plant_log if "disconnected" in x)
-    assert "simulation paused, waiting for a new connection" in gone
     stop = next(x for x in plant_log if "stop (signal SIGTERM)" in x)
-    t_gone, t_stop = (float(re.search(r"t = ([\d.]+) s", x).group(1)) for x in (gone, stop))
-    assert t_gone == t_stop > 1.0
-    assert gone.split(" ", 1)[1] in (run / "plant.stderr").read_text()  # the same line on its stderr
+    t_stop = float(re.search(r"t = ([\d.]+) s", stop).group(1))
+    assert t_stop > 1.0
+    # The launcher stops the plant as soon as it sees the autopilot die, so the plant reads the closed
+    # connection first or its SIGTERM first: a race. When it saw the disconnect, it said so, and paused there.
+    gone = next((x for x in plant_log if "disconnected" in x), None)
+    if gone is not None:
+        assert "simulation paused, waiting for a new connection" in gone
+        assert float(re.search(r"t = ([\d.]+) s", gone).group(1)) == t_stop
+        assert gone.split(" ", 1)[1] in (run / "plant.stderr").read_text()  # the same line on its stderr
     msgs, whole, size = _tlog_records(run / "plant.tlog")
     sensors = [m.time_usec for m in msgs if m.get_type() == "HIL_SENSOR"]
     assert whole == size and abs(sensors[-1] * 1e-6 - t_stop) < 0.006  # the last tick sent is the one it waits on
