@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -22,6 +22,7 @@ from autopilot.command_handler import Command
 from autopilot.gcs_services import ftp_nak, mission_count
 from autopilot.maneuver import ManeuverError, load_maneuver
 from autopilot.mavlink_util import AUTOPILOT_SYSTEM, addressed_to_us
+from mavlink_bridge.enums import char_field
 from mavlink_bridge.generated import ndido as mavlink
 
 if TYPE_CHECKING:
@@ -29,16 +30,20 @@ if TYPE_CHECKING:
 
 
 class GcsMessages:
+    HANDLERS: ClassVar[dict[str, str]] = {  # message type -> the method that handles it
+        "SET_MODE": "_on_set_mode",
+        "SET_ATTITUDE_TARGET": "_on_attitude_target",
+        "NDIDO_AERO_ANGLE_TARGET": "_on_aero_angle_target",
+        "NDIDO_TRAJECTORY_TARGET": "_on_trajectory_target",
+        "NDIDO_MANEUVER_UPLOAD": "_on_maneuver_upload",
+        "MISSION_REQUEST_LIST": "_on_mission_request_list",
+        "FILE_TRANSFER_PROTOCOL": "_on_ftp",
+    }
+
     def __init__(self, service: AutopilotService) -> None:
         self.s = service
         self.handlers: dict[str, Callable[[Any], None]] = {
-            "SET_MODE": self._on_set_mode,
-            "SET_ATTITUDE_TARGET": self._on_attitude_target,
-            "NDIDO_AERO_ANGLE_TARGET": self._on_aero_angle_target,
-            "NDIDO_TRAJECTORY_TARGET": self._on_trajectory_target,
-            "NDIDO_MANEUVER_UPLOAD": self._on_maneuver_upload,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            kind: getattr(self, method) for kind, method in self.HANDLERS.items()
         }
 
     def handle(self, msg: Any) -> bool:
@@ -120,7 +125,7 @@ class GcsMessages:
         if self.s.runner.running or self.s.pending_start is not None:
             answer(upl.REJECTED, "refused while a maneuver runs")
             return
-        name = str(msg.name).split("\x00", 1)[0]
+        name = char_field(msg.name)
         out = self.s.assembler.add(msg.upload_id, msg.seq, msg.total_chunks, msg.file_crc32, name, msg.len, msg.data)
         if out.started:
             self.s.runner.uploading(msg.upload_id, name)

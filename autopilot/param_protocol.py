@@ -16,9 +16,11 @@ import numpy as np
 
 from autopilot.mavlink_util import addressed_to_us
 from autopilot.parameters import TABLE, ParameterError, ParameterSet
+from mavlink_bridge.enums import char_field
 from mavlink_bridge.generated import ndido as mavlink
 
 PARAM_TYPE = mavlink.MAV_PARAM_TYPE_REAL32
+MESSAGE_TYPES = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
 
 
 class ParamProtocol:
@@ -48,7 +50,7 @@ class ParamProtocol:
     def handle(self, msg: Any) -> bool:
         """Handle a parameter-protocol message addressed to us; False if it is not one."""
         kind = msg.get_type()
-        if kind not in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+        if kind not in MESSAGE_TYPES:
             return False
         if not addressed_to_us(msg):
             return True
@@ -68,14 +70,14 @@ class ParamProtocol:
             else:
                 self._statustext(mavlink.MAV_SEVERITY_WARNING, f"no parameter index {msg.param_index}")
             return
-        name = _param_name(msg.param_id)
+        name = char_field(msg.param_id)
         if name in self._index:
             self._send(self.value_message(self._index[name]))
         else:
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name!r}")
 
     def _set(self, msg: Any) -> None:
-        name = _param_name(msg.param_id)
+        name = char_field(msg.param_id)
         if name not in self._index:
             # Nothing to echo: an unknown name has no value. The STATUSTEXT says why.
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"PARAM_SET refused: unknown parameter {name!r}")
@@ -95,8 +97,3 @@ def _decimal_of_float32(value: float) -> float:
     """The shortest decimal that rounds to the float32 on the wire: a GCS's "0.6" arrives as
     0.60000002384..., and the controller should fly the 0.6 the user typed (as ndido-sim would)."""
     return float(str(np.float32(value)))
-
-
-def _param_name(raw: Any) -> str:
-    text = raw.decode("ascii", errors="replace") if isinstance(raw, bytes | bytearray) else str(raw)
-    return text.split("\x00", 1)[0]

@@ -65,6 +65,7 @@ from autopilot.mavlink_util import (
     clamp_float32_fields,
     statustext_messages,
 )
+from autopilot.param_protocol import MESSAGE_TYPES as PARAM_MESSAGE_TYPES
 from autopilot.param_protocol import ParamProtocol
 from autopilot.parameters import LAW_NAMES, ParameterError, ParameterSet, law_code
 from autopilot.plant_link import PlantLink
@@ -101,6 +102,9 @@ GCS_READ_MARGIN_S = 0.003
 GCS_READ_BUDGET_S = 0.004
 GCS_READS_PER_PASS = 16  # datagrams read, then handled, per pass of the loop: handling counts in the budget
 TLOG_FLUSH_S = 0.05  # the tlog is written to disk at most this often (a flush per period cost a system call)
+
+# Every message type the service acts on from a GCS (what the fuzzers aim at): the rest is dropped.
+GCS_MESSAGE_TYPES = ("HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", *PARAM_MESSAGE_TYPES, *GcsMessages.HANDLERS)
 
 log = logging.getLogger("ndido.autopilot")
 

@@ -52,26 +52,12 @@ with atheris.instrument_imports(include=PROTOCOL_MODULES):
     from autopilot import gcs_messages, maneuver, maneuver_upload, param_protocol, vehicle_commands
     from autopilot.command_handler import CommandRouter
     from autopilot.parameters import TABLE
-    from autopilot.service import AutopilotService, Options
+    from autopilot.service import GCS_MESSAGE_TYPES, AutopilotService, Options
     from autopilot.vehicle_config import VehicleConfig
     from mavlink_bridge.generated import ndido as mavlink
     from mavlink_bridge.link import Link
 
-HANDLED = (
-    "HEARTBEAT",
-    "COMMAND_LONG",
-    "COMMAND_INT",
-    "SET_MODE",
-    "SET_ATTITUDE_TARGET",
-    "NDIDO_AERO_ANGLE_TARGET",
-    "NDIDO_TRAJECTORY_TARGET",
-    "NDIDO_MANEUVER_UPLOAD",
-    "PARAM_SET",
-    "PARAM_REQUEST_READ",
-    "PARAM_REQUEST_LIST",
-    "MISSION_REQUEST_LIST",
-    "FILE_TRANSFER_PROTOCOL",
-)
+HANDLED = GCS_MESSAGE_TYPES  # every message the autopilot acts on from a GCS
 INT_BITS = {"int8_t": 8, "uint8_t": 8, "int16_t": 16, "uint16_t": 16, "int32_t": 32, "uint32_t": 32}
 INT_BITS |= {"int64_t": 64, "uint64_t": 64}
 _ = (CommandRouter, gcs_messages, maneuver, maneuver_upload, param_protocol, vehicle_commands)  # instrumented

@@ -20,6 +20,7 @@ from gcs.vehicle_link import (
     VehicleLink,
     VehicleUnreachableError,
 )
+from mavlink_bridge.enums import char_field
 from mavlink_bridge.generated import ndido as mavlink
 
 LIST_TIMEOUT_S = 5.0
@@ -35,13 +36,8 @@ class ParamValue:
     count: int
 
 
-def _name(raw: Any) -> str:
-    text = raw.decode("ascii", "replace") if isinstance(raw, bytes | bytearray) else str(raw)
-    return text.split("\x00", 1)[0]
-
-
 def _value(msg: Any) -> ParamValue:
-    return ParamValue(_name(msg.param_id), float(msg.param_value), int(msg.param_index), int(msg.param_count))
+    return ParamValue(char_field(msg.param_id), float(msg.param_value), int(msg.param_index), int(msg.param_count))
 
 
 def _is_param_value(msg: Any) -> bool:
@@ -81,7 +77,7 @@ def read(vehicle: VehicleLink, key: str | int) -> ParamValue:
             mavlink.MAVLink_param_request_read_message(VEHICLE_SYSTEM, VEHICLE_COMPONENT, name.encode(), index)
         )
         msg = vehicle.wait_for(
-            lambda m: _is_param_value(m) and (_name(m.param_id) == name if index < 0 else m.param_index == index),
+            lambda m: _is_param_value(m) and (char_field(m.param_id) == name if index < 0 else m.param_index == index),
             READ_TIMEOUT_S,
         )
         if msg is not None:
@@ -103,7 +99,7 @@ def write(vehicle: VehicleLink, name: str, value: float) -> ParamValue:
                 VEHICLE_SYSTEM, VEHICLE_COMPONENT, name.encode(), wire, mavlink.MAV_PARAM_TYPE_REAL32
             )
         )
-        echo = vehicle.wait_for(lambda m: _is_param_value(m) and _name(m.param_id) == name, READ_TIMEOUT_S)
+        echo = vehicle.wait_for(lambda m: _is_param_value(m) and char_field(m.param_id) == name, READ_TIMEOUT_S)
         refused = vehicle.warnings_since(since, about=name)
         if echo is not None:
             if float(np.float32(echo.param_value)) != wire:

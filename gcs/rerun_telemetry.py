@@ -37,6 +37,7 @@ import rerun as rr
 import mavlink_bridge  # noqa: F401  (first: makes pymavlink MAVLink 2 before anything imports mavutil)
 from gcs.vehicle_link import StatusTextAssembler
 from gcs.vehicle_names import LAW_NAMES, MANEUVER_STATE_NAMES, MODE_NAMES
+from mavlink_bridge.enums import char_field
 from mavlink_bridge.generated import ndido as mavlink
 
 SIM_TIMELINE = "sim_time"
@@ -363,11 +364,7 @@ class RerunTelemetry:
         if m.state == self._maneuver_state:
             return
         self._maneuver_state = m.state
-        name = (
-            m.name.rstrip("\x00")
-            if isinstance(m.name, str)
-            else bytes(m.name).rstrip(b"\x00").decode("ascii", "replace")
-        )
+        name = char_field(m.name)
         state = MANEUVER_STATE_NAMES.get(m.state, str(m.state)).upper()
         level = "ERROR" if m.state == mavlink.NDIDO_MANEUVER_STATE_FAILED else "INFO"
         self.log_event(f"maneuver {name} {state}", wall_s, level, sim_time_s=m.time_boot_ms * 1e-3)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import mavlink_bridge  # noqa: F401  (MAVLINK20 before pymavlink.mavutil)
-from mavlink_bridge.enums import command_name, enum_labels
+from mavlink_bridge.enums import char_field, command_name, enum_labels
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.link import Link, NoPeerError
 from mavlink_bridge.tlog import TlogRecorder
@@ -80,9 +80,8 @@ class StatusTextAssembler:
     parts: dict[int, dict[int, str]] = field(default_factory=dict)
 
     def add(self, msg: Any) -> str | None:
-        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
-        complete = len(text.split("\x00", 1)[0]) < STATUSTEXT_CHUNK
-        text = text.split("\x00", 1)[0]
+        text = char_field(msg.text)
+        complete = len(text) < STATUSTEXT_CHUNK
         if msg.id == 0:
             return text
         chunks = self.parts.setdefault(msg.id, {})

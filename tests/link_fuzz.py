@@ -22,6 +22,7 @@ from typing import Any
 from pymavlink.generator.mavcrc import x25crc
 
 import mavlink_bridge  # noqa: F401  (MAVLink 2 before pymavlink's mavutil is imported; the package is installed)
+from autopilot.service import GCS_MESSAGE_TYPES
 from mavlink_bridge.generated import ndido as mavlink
 
 GCS_IDS = (255, 190)
@@ -36,22 +37,7 @@ INT_RANGES = {
     "int64_t": (-(2**63), 2**63 - 1),
     "uint64_t": (0, 2**64 - 1),
 }
-# Every message the autopilot handles from a GCS (service._on_gcs_message and the modules it routes to).
-HANDLED = (
-    "HEARTBEAT",
-    "COMMAND_LONG",
-    "COMMAND_INT",
-    "SET_MODE",
-    "SET_ATTITUDE_TARGET",
-    "NDIDO_AERO_ANGLE_TARGET",
-    "NDIDO_TRAJECTORY_TARGET",
-    "NDIDO_MANEUVER_UPLOAD",
-    "PARAM_SET",
-    "PARAM_REQUEST_READ",
-    "PARAM_REQUEST_LIST",
-    "MISSION_REQUEST_LIST",
-    "FILE_TRANSFER_PROTOCOL",
-)
+HANDLED = GCS_MESSAGE_TYPES  # every message the autopilot acts on from a GCS
 # Commands given extreme parameters: every registered one but SET_MESSAGE_INTERVAL, whose extreme (and valid)
 # intervals would stop the telemetry streams the tests measure the loop rate with.
 COMMANDS = (
