@@ -174,7 +174,8 @@ def assert_healthy(sitl: Sitl, seen: Observed, label: str) -> float:
     assert sitl.autopilot.proc.poll() is None, f"{label}: the autopilot died"
     hz = seen.loop_hz()
     end = time.monotonic() + CONTROL_S
-    control_hz = observe(sitl, lambda: time.monotonic() >= end).loop_hz()
+    control = observe(sitl, lambda: time.monotonic() >= end)
+    control_hz = control.loop_hz()
     gap = seen.max_heartbeat_gap()
     overruns = [s.errors_count3 for s in seen.statuses]
     print(
@@ -186,7 +187,13 @@ def assert_healthy(sitl: Sitl, seen: Observed, label: str) -> float:
         f"{label}: control loop at {hz:.2f} Hz ({control_hz:.2f} Hz without fuzz)"
     )
     assert gap < 1.6, f"{label}: a {gap:.2f} s gap between heartbeats"  # 1 Hz, with room for a loaded machine
-    assert seen.answered >= 0.5 * seen.asked, f"{label}: {seen.answered} of {seen.asked} parameter reads answered"
+    # Mid-flood the requests share the autopilot's socket buffer with the flood, and the kernel drops what
+    # overflows it, ours included: how many get through depends on how fast the flooder runs (on a quiet
+    # machine, 6-8 of 17 did). The autopilot must still answer what reaches it, and everything once it ends.
+    assert seen.answered >= 1, f"{label}: no parameter read answered during the flood ({seen.asked} asked)"
+    assert control.answered >= 0.8 * control.asked, (
+        f"{label}: after the flood {control.answered} of {control.asked} parameter reads answered"
+    )
     return hz
 
 
