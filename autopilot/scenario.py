@@ -6,7 +6,7 @@ everything is converted to SI/radians here. Keys:
 
     name, description, vehicle ("full-scale" | "scale-model"), rig (bool),
     mode ("rates" | "aero-angles" | "trajectory"), duration_s,
-    surfaces ("all" | "inner-elevons"),
+    surfaces ("all" | "inner-elevons"), sensors ("perfect" | "realistic": ndido-sim's default for it),
     [initial]   speed_m_s, altitude_m (free flight) or alpha_deg (rig),
     [tracking]  error_bound (deg/s, deg, or fraction of commanded speed), error_time_s,
     [[segment]] start_s, then the mode's channels: p_deg_s q_deg_s r_deg_s |
@@ -37,6 +37,7 @@ CHANNELS = {
     "trajectory": (("speed_m_s", False), ("gamma_deg", True), ("chi_deg", True)),
 }
 SURFACE_MASKS = {"all": 63, "inner-elevons": 3}
+SENSOR_MODELS = ("perfect", "realistic")
 DEFAULT_ERROR_BOUND = {"rates": 60.0, "aero-angles": 60.0, "trajectory": 0.5}  # deg/s, deg, fraction of V
 # Any body rate above this ends a run as diverged, in ndido-sim and onboard (no maneuver of the paper comes near).
 DIVERGENCE_RATE_RAD_S = math.radians(720.0)
@@ -71,6 +72,7 @@ class Scenario:
     error_time_s: float
     segments: tuple[Segment, ...] = field(default_factory=tuple)
     source: str = ""
+    sensors: str = "perfect"  # the sensor model ndido-sim flies it with unless told otherwise
 
     @property
     def mode_code(self) -> int:
@@ -183,7 +185,19 @@ def _segments(data: dict, mode: str, duration: float, source: str) -> tuple[Segm
 
 
 TOP_LEVEL_KEYS = frozenset(
-    {"name", "description", "vehicle", "rig", "mode", "duration_s", "surfaces", "initial", "tracking", "segment"}
+    {
+        "name",
+        "description",
+        "vehicle",
+        "rig",
+        "mode",
+        "duration_s",
+        "surfaces",
+        "sensors",
+        "initial",
+        "tracking",
+        "segment",
+    }
 )
 INITIAL_KEYS = frozenset({"speed_m_s", "altitude_m", "alpha_deg"})
 TRACKING_KEYS = frozenset({"error_bound", "error_time_s"})
@@ -233,6 +247,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         error_time_s=_number(tracking, "error_time_s", f"{source} [tracking]", default=2.0, lo=0.0),
         segments=_segments(data, mode, duration, source),
         source=source,
+        sensors=_choice(data, "sensors", SENSOR_MODELS, source, default="perfect"),
     )
 
 

@@ -18,11 +18,12 @@ from dataclasses import replace
 from pathlib import Path
 
 from autopilot.law.parameters import LAW_NAMES, ParameterError
-from autopilot.scenario import ScenarioError, load_scenario, shipped_scenarios
+from autopilot.scenario import SENSOR_MODELS, ScenarioError, load_scenario, shipped_scenarios
 from autopilot.tracking_metrics import format_metrics
 from ndido_process.cli_arguments import finite_number
 from ndido_sim import montecarlo, reproduce, sweeps
 from ndido_sim.errors import EXIT_BAD_INPUT, UsageError
+from ndido_sim.plant_options import PlantChoice, add_plant_arguments, plant_choice
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, VehicleError, load_vehicle
 from sitl_plant.linearize import Linearisation, linearise
 from sitl_plant.trim import Trim, TrimError, trim_level_flight, trim_rig
@@ -43,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
             "longitudinal and lateral-directional modes with frequency, damping and time to double."
         ),
     )
-    trim.add_argument("--vehicle", default="full-scale", help=f"one of: {', '.join(VEHICLE_NAMES)}")
+    trim.add_argument(
+        "--vehicle", default="full-scale", help=f"one of: {', '.join(VEHICLE_NAMES)}, or a vehicle .toml path"
+    )
     trim.add_argument("--rig", action="store_true", help="3-DOF wind-tunnel rig (scale-model only)")
     trim.add_argument("--speed", type=finite_number, help="airspeed, m/s (default 200 full-scale, 30 scale-model)")
     trim.add_argument("--altitude", type=finite_number, help="altitude, m (default 3000 full-scale, 0 scale-model)")
@@ -85,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_flight_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="scenario name or path to a scenario .toml")
-    parser.add_argument("--vehicle", help="override the scenario's vehicle")
+    parser.add_argument("--vehicle", help="override the scenario's vehicle: a shipped name or a vehicle .toml path")
     parser.add_argument(
         "--aero-moment-scale",
         type=finite_number,
@@ -96,7 +99,10 @@ def _add_flight_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mass-scale", type=finite_number, default=0.0, metavar="DELTA", help="plant mass and inertias x (1 + DELTA)"
     )
-    parser.add_argument("--sensors", choices=("perfect", "realistic"), default="perfect", help="sensor model")
+    parser.add_argument(
+        "--sensors", choices=SENSOR_MODELS, help="sensor model (default: the scenario's, perfect unless it says)"
+    )
+    add_plant_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed (realistic sensors)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", metavar="PATH.png", help="write a figure of command vs response")
@@ -169,8 +175,6 @@ def format_trim(report: dict) -> str:
 
 
 def run_trim(args: argparse.Namespace) -> int:
-    if args.vehicle not in VEHICLE_NAMES:
-        raise UsageError(f"unknown vehicle '{args.vehicle}'; choose one of: {', '.join(VEHICLE_NAMES)}")
     if args.speed is not None and args.speed <= 0.0:
         raise UsageError(f"--speed must be a positive number of m/s, got {args.speed:g}")
     trim = solve_trim(args.vehicle, args.rig, args.speed, args.altitude, args.alpha_deg)
@@ -179,13 +183,16 @@ def run_trim(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_report(result, scenario_metrics: dict) -> dict:
+def run_report(result, scenario_metrics: dict, choice: PlantChoice | None = None) -> dict:
     """The JSON document of ``ndido-sim run --json``."""
     return {
         "scenario": result.scenario.name,
         "law": result.law,
         "vehicle": result.scenario.vehicle,
         "rig": result.scenario.rig,
+        "plant": result.plant,
+        "effects": None if choice is None else choice.to_json()["effects"],
+        "sensors": result.sensors_model,
         "diverged": result.diverged,
         "divergence_reason": result.divergence_reason,
         "sim_time_s": result.sim_time_s,
@@ -198,7 +205,8 @@ def run_report(result, scenario_metrics: dict) -> dict:
 def format_run(report: dict) -> str:
     status = f"DIVERGED ({report['divergence_reason']})" if report["diverged"] else "completed"
     lines = [
-        f"{report['scenario']} under {report['law']} ({report['vehicle']}{', rig' if report['rig'] else ''}): "
+        f"{report['scenario']} under {report['law']} ({report['vehicle']}{', rig' if report['rig'] else ''}, "
+        f"{report['plant']} plant, {report['sensors']} sensors): "
         f"{status} after {report['sim_time_s']:.2f} s, {report['real_time_factor']:.0f}x real time",
     ]
     return "\n".join(lines + format_metrics(report["metrics"]))
@@ -210,10 +218,9 @@ def _scenario_for(args: argparse.Namespace):
             raise UsageError(f"{flag} must be above -1 (a scale factor 1 + DELTA > 0), got {value:g}")
     scenario = load_scenario(args.scenario)
     if args.vehicle is not None and args.vehicle != scenario.vehicle:
-        if args.vehicle not in VEHICLE_NAMES:
-            raise UsageError(f"unknown vehicle '{args.vehicle}'; choose one of: {', '.join(VEHICLE_NAMES)}")
-        if scenario.rig:
-            raise UsageError(f"scenario '{scenario.name}' flies the tunnel rig, which only the scale-model has")
+        airframe = load_vehicle(args.vehicle)  # a shipped name or a vehicle file: VehicleError (exit 2) otherwise
+        if scenario.rig and airframe.rig is None:
+            raise UsageError(f"scenario '{scenario.name}' flies the tunnel rig, which vehicle '{args.vehicle}' lacks")
         scenario = replace(scenario, vehicle=args.vehicle)
     return scenario
 
@@ -229,7 +236,10 @@ def _output_path(check, path: str | None) -> Path | None:
 def _fly(scenario, law: str, args: argparse.Namespace):
     from ndido_sim.run import metrics, run_scenario
 
-    print(f"flying {scenario.name} under {law} (the first run compiles, ~20 s)...", file=sys.stderr)
+    choice = plant_choice(args)
+    print(
+        f"flying {scenario.name} under {law} on {choice.describe()} (the first run compiles, ~20 s)...", file=sys.stderr
+    )
     result = run_scenario(
         scenario,
         law,
@@ -237,8 +247,9 @@ def _fly(scenario, law: str, args: argparse.Namespace):
         mass_inertia_delta=args.mass_scale,
         sensors=args.sensors,
         seed=args.seed,
+        **choice.options(),
     )
-    return result, run_report(result, metrics(result))
+    return result, run_report(result, metrics(result), choice)
 
 
 def _check_law(law: str) -> str:

@@ -35,7 +35,7 @@ from sitl_plant.models.equations_of_motion import (
     air_data,
     state_derivative,
 )
-from sitl_plant.models.integrator import rk4_advance, rk4_step
+from sitl_plant.models.integrator import latch_ahrs, rk4_advance, rk4_step
 from sitl_plant.sensors import N_SENSORS, measure
 
 DIVERGED_NONE = 0
@@ -90,6 +90,8 @@ def fly(
     bias,
     dt,
     steps_per_control,
+    delay_steps,
+    latch_step,
     limits,
     log_state,
     log_sensors,
@@ -100,6 +102,7 @@ def fly(
 
     log_state[k] is the true state at the start of period k (log_state[n] the final state);
     log_sensors, log_command and log_telemetry[k] are what the controller saw and did in period k.
+    delay_steps, latch_step: the truth model's command delay and AHRS latch (integrator.period_schedule).
     """
     x = x0.copy()
     n = setpoints.shape[0]
@@ -123,14 +126,19 @@ def fly(
         log_sensors[k, :] = sensors
         log_command[k, :] = command
         log_telemetry[k, :] = telemetry
-        previous[:] = command
-        # The first step's slope k1 is the derivative the accelerometer just used, but for the
-        # actuator rows, which depend on the new command (the rest do not: they read the state).
+        # The first step's slope k1 is the derivative the accelerometer just used, with the command the
+        # plant still holds; when the new one acts at once, but for the actuator rows, which depend on it.
         rk4_work[0, :] = xdot
-        actuator_derivatives(x, command, plant_P, rk4_work[0])
-        rk4_advance(x, command, environment[k], plant_P, tables, dt, rk4_work)
-        for _ in range(steps_per_control - 1):
-            rk4_step(x, command, environment[k], plant_P, tables, dt, rk4_work)
+        if delay_steps == 0:
+            actuator_derivatives(x, command, plant_P, rk4_work[0])
+        rk4_advance(x, previous if delay_steps > 0 else command, environment[k], plant_P, tables, dt, rk4_work)
+        if latch_step == 1:
+            latch_ahrs(x)
+        for s in range(1, steps_per_control):
+            rk4_step(x, previous if s < delay_steps else command, environment[k], plant_P, tables, dt, rk4_work)
+            if s + 1 == latch_step:
+                latch_ahrs(x)
+        previous[:] = command
         log_state[k + 1, :] = x
         for i in range(N_STATE):
             if not math.isfinite(x[i]):

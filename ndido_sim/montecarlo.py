@@ -69,6 +69,7 @@ from autopilot.law.controller import CONTROL_PERIOD_S
 from autopilot.law.parameters import LAW_NAMES
 from autopilot.scenario import CHANNELS, Scenario, load_scenario
 from ndido_sim.errors import EXIT_BAD_INPUT, UsageError
+from ndido_sim.plant_options import TRUTH_PLANT, PlantChoice, add_plant_arguments, plant_choice
 from ndido_sim.run import metrics, prepare_flight
 from sitl_plant.environment.turbulence import dryden_parameters, dryden_wind
 from sitl_plant.perturbations import environment_schedule
@@ -212,7 +213,7 @@ def _json_number(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def fly_one(scenario_name_or_path: str, law: str, draw: Draw) -> dict[str, Any]:
+def fly_one(scenario_name_or_path: str, law: str, draw: Draw, plant: PlantChoice = TRUTH_PLANT) -> dict[str, Any]:
     """Fly one drawn run; a JSON-able record (small: it crosses process and network boundaries)."""
     start = time.perf_counter()
     scenario = _scenario(scenario_name_or_path)
@@ -226,6 +227,7 @@ def fly_one(scenario_name_or_path: str, law: str, draw: Draw) -> dict[str, Any]:
         sensors="realistic",
         seed=draw.sensor_seed,
         environment=_environment(scenario, draw),
+        **plant.options(),
     )
     result = flight.fly()
     return {
@@ -240,9 +242,11 @@ def fly_one(scenario_name_or_path: str, law: str, draw: Draw) -> dict[str, Any]:
     }
 
 
-def fly_chunk(scenario_name_or_path: str, law: str, draws: Sequence[Draw]) -> list[dict[str, Any]]:
+def fly_chunk(
+    scenario_name_or_path: str, law: str, draws: Sequence[Draw], plant: PlantChoice = TRUTH_PLANT
+) -> list[dict[str, Any]]:
     """Several runs in one task, so the executor's per-task cost is paid once per chunk."""
-    return [fly_one(scenario_name_or_path, law, d) for d in draws]
+    return [fly_one(scenario_name_or_path, law, d, plant) for d in draws]
 
 
 # --- summary -------------------------------------------------------------------------------------------------
@@ -261,10 +265,11 @@ def wilson_interval(failures: int, runs: int, z: float = Z_95) -> tuple[float, f
     return lo, hi
 
 
-def replay_command(scenario: str, law: str, campaign_seed: int, index: int) -> str:
+def replay_command(scenario: str, law: str, campaign_seed: int, index: int, plant: PlantChoice = TRUTH_PLANT) -> str:
+    effects = "" if plant.effects is None else f" --effects {','.join(sorted(plant.effects))}"
     return (
         f"ndido-sim montecarlo --scenario {shlex.quote(scenario)} --law {shlex.quote(law)} "
-        f"--replay {campaign_seed}:{index}"
+        f"--plant {plant.plant}{effects} --replay {campaign_seed}:{index}"
     )
 
 
@@ -279,6 +284,7 @@ class CampaignSummary:
     primary_metric: str
     records: list[dict[str, Any]]
     interrupted: bool = False
+    plant: PlantChoice = TRUTH_PLANT
 
     @property
     def failures(self) -> int:
@@ -313,7 +319,7 @@ class CampaignSummary:
                 "sim_time_s": r["sim_time_s"],
                 "draw": r["draw"],
                 "metrics": r["metrics"],
-                "replay": replay_command(self.scenario, self.law, self.seed, r["index"]),
+                "replay": replay_command(self.scenario, self.law, self.seed, r["index"], self.plant),
             }
             for r in sorted(self.records, key=badness)[:count]
         ]
@@ -324,6 +330,7 @@ class CampaignSummary:
         return {
             "scenario": self.scenario,
             "law": self.law,
+            **self.plant.to_json(),
             "seed": self.seed,
             "runs": runs,
             "runs_requested": self.runs_requested,
@@ -352,7 +359,9 @@ def _source_digest() -> str:
     return source_digest(Path(__file__).resolve().parent.parent)
 
 
-def _header(scenario_arg: str, scenario: Scenario, law: str, seed: int, runs: int) -> dict[str, Any]:
+def _header(
+    scenario_arg: str, scenario: Scenario, law: str, seed: int, runs: int, plant: PlantChoice
+) -> dict[str, Any]:
     return {
         "type": "header",
         "format": FORMAT_VERSION,
@@ -360,6 +369,7 @@ def _header(scenario_arg: str, scenario: Scenario, law: str, seed: int, runs: in
         "scenario_name": scenario.name,
         "scenario_digest": _scenario_digest(scenario),
         "law": law,
+        "plant": plant.to_json(),
         "seed": seed,
         "runs": runs,
         "turbulence_max_m_s": turbulence_limit_m_s(scenario),
@@ -397,7 +407,7 @@ def read_campaign(path: Path) -> tuple[dict[str, Any] | None, list[dict[str, Any
 def _check_resumable(path: Path, header: dict[str, Any] | None, expected: dict[str, Any]) -> None:
     if header is None:
         return  # empty file: nothing flown yet
-    for key in ("format", "scenario_digest", "law", "seed"):
+    for key in ("format", "scenario_digest", "law", "plant", "seed"):
         if header.get(key) != expected[key]:
             what = {"scenario_digest": "scenario"}.get(key, key)
             raise CampaignError(
@@ -470,12 +480,14 @@ def run_campaign(
     progress: bool = False,
     *,
     chunk_size: int | None = None,
+    plant: PlantChoice = TRUTH_PLANT,
 ) -> CampaignSummary:
     """Fly runs 0..runs-1 of campaign ``seed`` on ``executor`` and summarise them.
 
     ``out``: the JSON-lines file (a header line, then one line per finished run, in
     completion order); None keeps the records in memory only. ``resume`` flies only
     the indices the file lacks, and refuses a file of another scenario, law or seed.
+    ``plant``: the truth model (default) or the design model, as ``--plant``.
     ``progress``: a tqdm bar on stderr (runs, failures, ETA). Ctrl-C cancels the
     pending runs and raises ``CampaignInterrupted`` with the summary of those done.
     A process pool of your own should start its workers with one BLAS thread each,
@@ -487,7 +499,7 @@ def run_campaign(
     done: dict[int, dict[str, Any]] = {}
     f = None
     if out is not None:
-        done, f = _open_campaign(Path(out), _header(scenario, flown_scenario, law, seed, runs), resume)
+        done, f = _open_campaign(Path(out), _header(scenario, flown_scenario, law, seed, runs, plant), resume)
     elif resume:
         raise CampaignError("resuming needs the campaign file (--out)")
     done = {i: r for i, r in done.items() if i < runs}  # a longer earlier campaign: summarise the first `runs`
@@ -497,7 +509,7 @@ def run_campaign(
 
     def summary(interrupted: bool = False) -> CampaignSummary:
         records = [done[i] for i in sorted(done)]
-        return CampaignSummary(scenario, law, seed, runs, primary, records, interrupted)
+        return CampaignSummary(scenario, law, seed, runs, primary, records, interrupted, plant)
 
     in_flight: set[Future] = set()
     bar = tqdm(total=runs, initial=len(done), unit="run", file=sys.stderr, disable=not progress, smoothing=0.1)
@@ -508,7 +520,7 @@ def run_campaign(
             # Draws are made as their chunk is submitted: a huge campaign starts at once and holds little.
             while len(in_flight) < MAX_IN_FLIGHT and (batch := next(batches, None)) is not None:
                 draws = [draw_parameters(seed, i, turbulence_max) for i in batch]
-                in_flight.add(executor.submit(fly_chunk, scenario, law, draws))
+                in_flight.add(executor.submit(fly_chunk, scenario, law, draws, plant))
             if not in_flight:
                 break
             finished, in_flight = wait(in_flight, return_when=FIRST_COMPLETED)
@@ -536,12 +548,11 @@ def run_campaign(
     return summary()
 
 
-def replay(scenario: str, law: str, campaign_seed: int, index: int) -> dict[str, Any]:
+def replay(scenario: str, law: str, campaign_seed: int, index: int, plant: PlantChoice = TRUTH_PLANT) -> dict[str, Any]:
     """Re-fly run ``index`` of campaign ``campaign_seed`` in this process: its record, metrics bit for bit."""
     flown = _validate(scenario, law, 1, campaign_seed)
-    return fly_one(
-        scenario, law, draw_parameters(campaign_seed, _check_seed("index", index), turbulence_limit_m_s(flown))
-    )
+    draw = draw_parameters(campaign_seed, _check_seed("index", index), turbulence_limit_m_s(flown))
+    return fly_one(scenario, law, draw, plant)
 
 
 # --- executors -----------------------------------------------------------------------------------------------
@@ -672,6 +683,7 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--resume", action="store_true", help="continue the campaign in --out DIR")
     parser.add_argument("--replay", metavar="SEED:INDEX", help="re-fly one run of a campaign and print its record")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_plant_arguments(parser)
     parser.set_defaults(handler=run_montecarlo)
 
 
@@ -738,7 +750,7 @@ def format_summary(document: dict[str, Any]) -> str:
 def _run_replay(args: argparse.Namespace) -> int:
     seed, index = _parse_replay(args.replay)
     try:
-        record = replay(args.scenario, args.law, seed, index)
+        record = replay(args.scenario, args.law, seed, index, plant_choice(args))
     except CampaignError as exc:
         raise _usage(str(exc)) from None
     print(json.dumps(record, indent=2) if args.json else format_record(record))
@@ -757,9 +769,10 @@ def _out_dir(text: str | None, resume: bool) -> Path | None:
 
 
 def _resume_command(args: argparse.Namespace) -> str:
+    effects = "" if args.effects is None else f" --effects {shlex.quote(args.effects)}"
     return (
         f"ndido-sim montecarlo --scenario {shlex.quote(args.scenario)} --law {shlex.quote(args.law)} "
-        f"--runs {args.runs} --seed {args.seed} --out {shlex.quote(args.out)} --resume"
+        f"--plant {args.plant}{effects} --runs {args.runs} --seed {args.seed} --out {shlex.quote(args.out)} --resume"
     )
 
 
@@ -780,13 +793,14 @@ def run_montecarlo(args: argparse.Namespace) -> int:
     if args.runs is None or args.runs < 1:
         raise _usage(f"--runs must be a positive integer, got {args.runs}")
     out = _out_dir(args.out, args.resume)
+    plant = plant_choice(args)
     try:
         _validate(args.scenario, args.law, args.runs, args.seed)
         executor = make_executor(args.executor, args.workers)
     except CampaignError as exc:
         raise _usage(str(exc)) from None
     print(
-        f"montecarlo: {args.runs} runs of {args.scenario} under {args.law} on {args.executor} "
+        f"montecarlo: {args.runs} runs of {args.scenario} under {args.law} on {plant.describe()}, {args.executor} "
         "(each new worker loads or compiles the numba code first)...",
         file=sys.stderr,
     )
@@ -795,7 +809,15 @@ def run_montecarlo(args: argparse.Namespace) -> int:
         with executor:
             try:
                 summary = run_campaign(
-                    args.scenario, args.law, args.runs, args.seed, executor, path, args.resume, not args.no_progress
+                    args.scenario,
+                    args.law,
+                    args.runs,
+                    args.seed,
+                    executor,
+                    path,
+                    args.resume,
+                    not args.no_progress,
+                    plant=plant,
                 )
             except CampaignInterrupted:
                 executor.shutdown(wait=False, cancel_futures=True)

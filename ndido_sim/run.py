@@ -41,8 +41,11 @@ from ndido_sim.closed_loop import (
     fly,
 )
 from sitl_plant.aero.aero_database import load_aero_database
-from sitl_plant.models.equations_of_motion import N_COMMAND, N_ENV, N_STATE, X_QUAT, X_RATE, air_data
-from sitl_plant.models.integrator import DEFAULT_STEP_S
+from sitl_plant.aircraft import vehicle as vp
+from sitl_plant.aircraft.truth import DEFAULT_PLANT
+from sitl_plant.environment.turbulence import tunnel_unsteadiness
+from sitl_plant.models.equations_of_motion import E_WIND, N_COMMAND, N_ENV, N_STATE, X_QUAT, X_RATE, air_data
+from sitl_plant.models.integrator import DEFAULT_STEP_S, period_schedule
 from sitl_plant.models.kinematics import euler_from_quaternion
 from sitl_plant.sensors import N_BIAS, N_NOISE, N_SENSORS, SensorSpec, draw_sensor_noise, draw_turn_on_bias, measure
 from sitl_plant.trim import Trim, derivative, trim_condition
@@ -63,6 +66,8 @@ class RunResult:
     telemetry: np.ndarray
     truth: np.ndarray
     surface_limits: np.ndarray
+    plant: str = DEFAULT_PLANT
+    sensors_model: str = "perfect"
 
     @property
     def diverged(self) -> bool:
@@ -118,6 +123,10 @@ class Flight:
     limits: np.ndarray
     step_s: float
     steps_per_control: int
+    plant: str = DEFAULT_PLANT  # "truth" or "design" (Vehicle.plant)
+    sensors_model: str = "perfect"
+    delay_steps: int = 0  # the truth model's command delay and AHRS latch (integrator.period_schedule)
+    latch_step: int = 0
 
     def _fly(self, n: int, logs: tuple[np.ndarray, ...]) -> tuple[int, int]:
         return fly(
@@ -135,6 +144,8 @@ class Flight:
             self.bias,
             self.step_s,
             self.steps_per_control,
+            self.delay_steps,
+            self.latch_step,
             self.limits,
             *logs,
         )
@@ -169,6 +180,8 @@ class Flight:
             logs[3][:periods],
             truth,
             self.trim.vehicle.surface_limits_rad,
+            self.plant,
+            self.sensors_model,
         )
 
 
@@ -179,29 +192,39 @@ def prepare_flight(
     mass_inertia_delta: float = 0.0,
     cg_shift_mac: float = 0.0,
     actuator_lag_scale: float = 1.0,
-    sensors: str = "perfect",
+    sensors: str | None = None,
     seed: int = 0,
     parameters: ParameterSet | None = None,
     environment: np.ndarray | None = None,
     step_s: float = DEFAULT_STEP_S,
+    plant: str = DEFAULT_PLANT,
+    effects: frozenset[str] | None = None,
 ) -> Flight:
-    """Trim, perturb the plant (only the plant), draw the sensor noise and start the controller."""
+    """Trim, build the plant (the truth model, or the design model the controller carries; `effects` a
+    subset of the truth's), perturb it (only the plant), draw the sensor noise and start the controller."""
     params = (parameters or ParameterSet()).copy()
     params.set("CTRL_LAW", law_code(law))
     params.set("ALLOC_MASK", scenario.surface_mask)
     trim = trim_for(scenario)
     nominal = trim.vehicle
-    plant = nominal.perturbed(aero_moment_delta, mass_inertia_delta, cg_shift_mac, actuator_lag_scale)
+    flown = nominal.perturbed(aero_moment_delta, mass_inertia_delta, cg_shift_mac, actuator_lag_scale)
+    flown = flown.with_plant(plant, effects)
     setpoints = scenario.setpoints(
         CONTROL_PERIOD_S, trim.alpha_rad, trim.speed_m_s, trim.thrust_n, nominal.thrust_max_n, nominal.thrust_min_n
     )
     n = setpoints.shape[0]
-    env = np.zeros((n, N_ENV)) if environment is None else np.ascontiguousarray(environment[:n], dtype=np.float64)
+    sensors = scenario.sensors if sensors is None else sensors
+    env = np.zeros((n, N_ENV)) if environment is None else np.array(environment[:n], dtype=np.float64)
     if sensors == "perfect":
         spec, noise, bias = SensorSpec.perfect().as_array(), np.zeros((n, N_NOISE)), np.zeros(N_BIAS)
     else:
         spec, noise, bias = SensorSpec().as_array(), draw_sensor_noise(n, seed), draw_turn_on_bias(seed)
-    model_P, plant_P = nominal.parameters(), plant.parameters()
+    model_P, plant_P = nominal.parameters(), flown.parameters()
+    if plant_P[vp.P_TUNNEL_TU] > 0.0:  # the truth rig's free stream: its speed fluctuates
+        speed = plant_P[vp.P_RIG_SPEED]
+        env[:, E_WIND] += tunnel_unsteadiness(
+            n, CONTROL_PERIOD_S, speed, plant_P[vp.P_TUNNEL_TU], plant_P[vp.P_TUNNEL_SCALE], seed
+        )
     first = np.zeros(N_SENSORS)
     xdot = derivative(trim.state, plant_P, load_aero_database(), env[0])
     measure(trim.state, xdot, env[0], plant_P, spec, noise[0], bias, first)
@@ -212,6 +235,8 @@ def prepare_flight(
     limits[LIM_TRACKING] = scenario.error_bound_si()
     limits[LIM_TRACKING_TIME] = scenario.error_time_s
     steps = round(CONTROL_PERIOD_S / step_s)
+    dt = CONTROL_PERIOD_S / steps
+    delay, latch = period_schedule(plant_P, dt, steps)
     return Flight(
         scenario,
         law,
@@ -226,8 +251,12 @@ def prepare_flight(
         noise,
         bias,
         limits,
-        CONTROL_PERIOD_S / steps,
+        dt,
         steps,
+        flown.plant,
+        sensors,
+        delay,
+        latch,
     )
 
 

@@ -38,10 +38,12 @@ from pathlib import Path
 from typing import TextIO
 
 from autopilot.law.parameters import LAW_NAMES
+from autopilot.scenario import SENSOR_MODELS
 from mavlink_bridge.identities import PLANT_PORT, VEHICLE_GCS_ENDPOINT
 from mavlink_bridge.link import LinkError, check_exposure
 from ndido_process.cli_arguments import nonnegative_int, port_number, speed_factor
 from ndido_process.stop_flag import StopFlag
+from sitl_plant.aircraft.truth import DEFAULT_PLANT, PLANTS
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES
 
 PROG = "ndido-sitl"
@@ -263,7 +265,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=PLANT_PORT,
         help=f"plant's TCP port, 0 = any free (default {PLANT_PORT})",
     )
-    parser.add_argument("--sensors", choices=("perfect", "realistic"), default="realistic", help="plant sensor model")
+    parser.add_argument("--sensors", choices=SENSOR_MODELS, default="realistic", help="plant sensor model")
+    parser.add_argument(
+        "--plant",
+        choices=PLANTS,
+        default=DEFAULT_PLANT,
+        help="the plant flown: the vehicle file's truth model, or the design model the autopilot carries "
+        "(default %(default)s)",
+    )
     parser.add_argument("--seed", type=_seed, default="0", help="plant sensor-noise seed (default 0)")
     parser.add_argument(
         "--startup-timeout",
@@ -315,7 +324,7 @@ def run_directory(requested: Path | None) -> Path:
 def plant_command(args: argparse.Namespace, log_dir: Path) -> list[str]:
     argv = [sys.executable, "-m", "sitl_plant.server", "--vehicle", args.vehicle]
     argv += ["--rig"] if args.rig else []
-    argv += ["--sensors", args.sensors, "--seed", args.seed, "--port", str(args.plant_port)]
+    argv += ["--plant", args.plant, "--sensors", args.sensors, "--seed", args.seed, "--port", str(args.plant_port)]
     argv += ["--speed", args.speed, "--clock", args.clock, "--log-dir", str(log_dir)]
     return argv
 

@@ -54,6 +54,7 @@ from autopilot.law.parameters import LAW_NAMES, TABLE, ParameterSet
 from autopilot.scenario import CHANNELS, Scenario, load_scenario
 from ndido_process.cli_arguments import finite_number
 from ndido_sim.errors import UsageError
+from ndido_sim.plant_options import TRUTH_PLANT, PlantChoice, add_plant_arguments, plant_choice
 from ndido_sim.run import (
     CHANNEL_COLUMNS,
     T_CHI,
@@ -279,8 +280,8 @@ def _boundary(points: list[dict], holds: Callable[[dict], bool], fly: _Flights, 
     return {"last_good": round(good, 10), "first_bad": round(bad, 10)}
 
 
-def _aero_point_flier(scenario: Scenario, law: str) -> tuple[Callable[[float], dict], dict]:
-    nominal = run_scenario(scenario, law)
+def _aero_point_flier(scenario: Scenario, law: str, plant: PlantChoice) -> tuple[Callable[[float], dict], dict]:
+    nominal = run_scenario(scenario, law, **plant.options())
     if nominal.diverged:
         raise _usage_error(
             f"the nominal run of {scenario.name} under {law} diverged ({nominal.divergence_reason}): "
@@ -300,7 +301,7 @@ def _aero_point_flier(scenario: Scenario, law: str) -> tuple[Callable[[float], d
     }
 
     def fly(delta: float) -> dict:
-        result = nominal if delta == 0.0 else run_scenario(scenario, law, aero_moment_delta=delta)
+        result = nominal if delta == 0.0 else run_scenario(scenario, law, aero_moment_delta=delta, **plant.options())
         response, error = channel_trace(result, channel)
         rmse, wobble, n = _rms(error), oscillation(result, error), response.size
         return {
@@ -352,6 +353,7 @@ def aero_moment_sweep(
     step: float,
     resolution: float = DEFAULT_RESOLUTION,
     progress: bool = False,
+    plant: PlantChoice = TRUTH_PLANT,
 ) -> dict:
     """Fly `scenario` under `law` with the plant's inherent moments x (1 + Delta); margins as the module says."""
     _check_law(law)
@@ -361,7 +363,7 @@ def aero_moment_sweep(
     loaded = load_scenario(scenario)
 
     def build() -> dict:
-        fly_point, reference = _aero_point_flier(loaded, law)
+        fly_point, reference = _aero_point_flier(loaded, law, plant)
         with _Flights(fly_point, len(coarse), progress, f"aero-moment {law}") as fly:
             first_pass = [fly(d) for d in coarse]
             tracking = _boundary(first_pass, lambda p: p["classification"] == TRACKS, fly, resolution)
@@ -380,7 +382,7 @@ def aero_moment_sweep(
         return {"points": points, "summary": summary, "paper": PAPER_AERO_MOMENT.get(law)}
 
     document = _timed_document("aero-moment", build)
-    return {"scenario": loaded.name, "law": law, "step": step, "resolution": resolution, **document}
+    return {"scenario": loaded.name, "law": law, **plant.to_json(), "step": step, "resolution": resolution, **document}
 
 
 def _pct(x: float) -> str:
@@ -430,12 +432,13 @@ def _alpha_task_sweep(
     values: Iterable[float],
     options: Callable[[float], dict[str, Any]],
     progress: bool,
+    plant: PlantChoice,
 ) -> list[dict]:
     """Per value: the alpha-command task's peak alpha and settling RMSE (the point-flying shared by two sweeps)."""
     values = list(values)
 
     def fly(value: float) -> dict:
-        result = run_scenario(scenario, law, **options(value))
+        result = run_scenario(scenario, law, **options(value), **plant.options())
         return {key: value, **_flight_record(result, "max_alpha_deg", "settling_rmse_alpha_deg")}
 
     with _Flights(fly, len(values), progress, f"{law} over {key}") as flights:
@@ -459,14 +462,22 @@ def _paper_table3(law: str, delta: float) -> float | None:
     return next((v for d, v in zip(PAPER_TABLE3["delta"], column, strict=True) if abs(d - delta) < 1e-9), None)
 
 
-def mass_inertia_sweep(scenario: str, law: str, start: float, stop: float, step: float, progress: bool = False) -> dict:
+def mass_inertia_sweep(
+    scenario: str,
+    law: str,
+    start: float,
+    stop: float,
+    step: float,
+    progress: bool = False,
+    plant: PlantChoice = TRUTH_PLANT,
+) -> dict:
     """Table 3: the plant's mass and inertias x (1 + delta); settling-phase alpha RMSE (t = 9-15 s) per delta."""
     _check_law(law)
     deltas = grid(start, stop, step, lowest=-1.0, what="delta (the mass scale 1 + delta must be positive)")
     loaded = load_scenario(scenario)
 
     def build() -> dict:
-        points = _alpha_task_sweep(loaded, law, "delta", deltas, lambda d: {"mass_inertia_delta": d}, progress)
+        points = _alpha_task_sweep(loaded, law, "delta", deltas, lambda d: {"mass_inertia_delta": d}, progress, plant)
         for p in points:
             p["paper_settling_rmse_alpha_deg"] = _paper_table3(law, p["delta"])
         paper = {"delta": PAPER_TABLE3["delta"], "settling_rmse_alpha_deg": PAPER_TABLE3.get(law)}
@@ -476,10 +487,12 @@ def mass_inertia_sweep(scenario: str, law: str, start: float, stop: float, step:
             "paper": {**paper, "source": PAPER_TABLE3["source"]},
         }
 
-    return {"scenario": loaded.name, "law": law, **_timed_document("mass-inertia", build)}
+    return {"scenario": loaded.name, "law": law, **plant.to_json(), **_timed_document("mass-inertia", build)}
 
 
-def indi_filter_sweep(scenario: str, taus: list[float], progress: bool = False) -> dict:
+def indi_filter_sweep(
+    scenario: str, taus: list[float], progress: bool = False, plant: PlantChoice = TRUTH_PLANT
+) -> dict:
     """Section 6: INDI with its differentiating-filter time constant INDI_TAU = tau; peak alpha and settling RMSE."""
     taus = [float(t) for t in taus]
     _check_taus(taus)
@@ -487,7 +500,13 @@ def indi_filter_sweep(scenario: str, taus: list[float], progress: bool = False) 
 
     def build() -> dict:
         points = _alpha_task_sweep(
-            loaded, "indi", "tau_s", taus, lambda tau: {"parameters": ParameterSet({"INDI_TAU": tau})}, progress
+            loaded,
+            "indi",
+            "tau_s",
+            taus,
+            lambda tau: {"parameters": ParameterSet({"INDI_TAU": tau})},
+            progress,
+            plant,
         )
         summary = _alpha_summary(points)
         finite = [p for p in points if p["settling_rmse_alpha_deg"] is not None and not p["diverged"]]
@@ -496,7 +515,7 @@ def indi_filter_sweep(scenario: str, taus: list[float], progress: bool = False) 
         summary["at_paper_tau"] = next((p for p in points if abs(p["tau_s"] - PAPER_INDI["tau_s"]) < 1e-9), None)
         return {"points": points, "summary": summary, "paper": PAPER_INDI}
 
-    return {"scenario": loaded.name, "law": "indi", **_timed_document("indi-filter", build)}
+    return {"scenario": loaded.name, "law": "indi", **plant.to_json(), **_timed_document("indi-filter", build)}
 
 
 # ----------------------------------------------------------------------------------------------- text output
@@ -564,13 +583,22 @@ def _print(document: dict, as_json: bool, formatter: Callable[[dict], str]) -> i
 
 def run_aero_moment(args: argparse.Namespace) -> int:
     document = aero_moment_sweep(
-        args.scenario, args.law, args.start, args.stop, args.step, args.resolution, progress=args.progress
+        args.scenario,
+        args.law,
+        args.start,
+        args.stop,
+        args.step,
+        args.resolution,
+        progress=args.progress,
+        plant=plant_choice(args),
     )
     return _print(document, args.json, format_aero_moment)
 
 
 def run_mass_inertia(args: argparse.Namespace) -> int:
-    document = mass_inertia_sweep(args.scenario, args.law, args.start, args.stop, args.step, progress=args.progress)
+    document = mass_inertia_sweep(
+        args.scenario, args.law, args.start, args.stop, args.step, progress=args.progress, plant=plant_choice(args)
+    )
     return _print(document, args.json, format_alpha_task)
 
 
@@ -585,7 +613,8 @@ def run_indi_filter(args: argparse.Namespace) -> int:
         raise _usage_error("--from, --to and --step go together")
     else:
         taus = grid(args.start, args.stop, args.step, what="tau")
-    return _print(indi_filter_sweep(args.scenario, taus, progress=args.progress), args.json, format_alpha_task)
+    document = indi_filter_sweep(args.scenario, taus, progress=args.progress, plant=plant_choice(args))
+    return _print(document, args.json, format_alpha_task)
 
 
 def _taus(text: str) -> list[float]:
@@ -602,6 +631,7 @@ def _common(parser: argparse.ArgumentParser, scenario: str, span: tuple[float, f
         parser.add_argument(flag, dest=dest, type=finite_number, default=default, help=text)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar on stderr")
+    add_plant_arguments(parser)
 
 
 def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -37,7 +37,17 @@ import numpy as np
 
 from sitl_plant.aircraft import vehicle as vp
 from sitl_plant.environment.atmosphere import isa, pressure_altitude
-from sitl_plant.models.equations_of_motion import X_POS, X_QUAT, X_RATE, X_VEL, air_relative_velocity
+from sitl_plant.models.equations_of_motion import (
+    X_ACCEL_F,
+    X_AHRS_QUAT,
+    X_GYRO_F,
+    X_POS,
+    X_QUAT,
+    X_RATE,
+    X_VANE,
+    X_VEL,
+    air_relative_velocity,
+)
 from sitl_plant.models.kinematics import body_to_ned, flow_angles
 
 # The sensors are sampled once per flight-computer cycle: 100 Hz, "the 100 Hz update rate at which the
@@ -184,6 +194,14 @@ def draw_turn_on_bias(seed: int) -> np.ndarray:
     return np.random.Generator(np.random.PCG64(seed).jumped()).standard_normal(N_BIAS)
 
 
+def ground_truth_parameters(P: np.ndarray) -> np.ndarray:
+    """P without the truth model's sensing (IMU filter, vanes, AHRS latency): ``measure`` with it and perfect
+    sensors reports the state itself, the ground truth beside what the flight computer sees."""
+    truth = P.copy()
+    truth[vp.P_IMU_ON] = truth[vp.P_VANE_ON] = truth[vp.P_AHRS_LATENCY] = 0.0
+    return truth
+
+
 @numba.njit(cache=True, inline="always")
 def _vane_sigma(angle, spec):
     """1-sigma of a vane reading at the true angle: by |angle| band (NaN falls into the last band)."""
@@ -204,10 +222,17 @@ def measure(x, xdot, env, P, spec, noise_row, bias, out):
     SensorSpec.as_array(); noise_row: float64[N_NOISE] unit normals of this
     sample; bias: float64[N_BIAS] turn-on unit normals of the run. Non-finite
     inputs give non-finite outputs, never an exception.
+
+    The truth model's sensing (P's effect switches): behind the IMU's anti-alias filter the gyro and the
+    accelerometer read their filter states; the vanes read their own (lagged, lever-armed) angles; the AHRS
+    reports the attitude latched a latency earlier (X_AHRS_QUAT, set by the integration loop).
     """
-    q0, q1, q2, q3 = x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3]
-    r = body_to_ned(q0, q1, q2, q3)
+    r = body_to_ned(x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3])
+    reported = X_AHRS_QUAT if P[vp.P_AHRS_LATENCY] > 0.0 else X_QUAT
+    q0, q1, q2, q3 = x[reported], x[reported + 1], x[reported + 2], x[reported + 3]
     p, q, rr = x[X_RATE], x[X_RATE + 1], x[X_RATE + 2]
+    if P[vp.P_IMU_ON] > 0.5:
+        p, q, rr = x[X_GYRO_F], x[X_GYRO_F + 1], x[X_GYRO_F + 2]
 
     gyro_noise, gyro_bias = spec[K_GYRO_NOISE], spec[K_GYRO_BIAS]
     out[S_GYRO] = p + gyro_bias * bias[B_GYRO] + gyro_noise * noise_row[W_GYRO]
@@ -224,14 +249,19 @@ def measure(x, xdot, env, P, spec, noise_row, bias, out):
         u, v, w = x[X_VEL], x[X_VEL + 1], x[X_VEL + 2]
     g = P[vp.P_GRAVITY]
     accel_noise, accel_bias = spec[K_ACCEL_NOISE], spec[K_ACCEL_BIAS]
-    fx = xdot[X_VEL] + q * w - rr * v - g * r[6]
-    fy = xdot[X_VEL + 1] + rr * u - p * w - g * r[7]
-    fz = xdot[X_VEL + 2] + p * v - q * u - g * r[8]
+    if P[vp.P_IMU_ON] > 0.5:
+        fx, fy, fz = x[X_ACCEL_F], x[X_ACCEL_F + 1], x[X_ACCEL_F + 2]
+    else:
+        fx = xdot[X_VEL] + q * w - rr * v - g * r[6]
+        fy = xdot[X_VEL + 1] + rr * u - p * w - g * r[7]
+        fz = xdot[X_VEL + 2] + p * v - q * u - g * r[8]
     out[S_ACCEL] = fx + accel_bias * bias[B_ACCEL] + accel_noise * noise_row[W_ACCEL]
     out[S_ACCEL + 1] = fy + accel_bias * bias[B_ACCEL + 1] + accel_noise * noise_row[W_ACCEL + 1]
     out[S_ACCEL + 2] = fz + accel_bias * bias[B_ACCEL + 2] + accel_noise * noise_row[W_ACCEL + 2]
 
     speed, alpha, beta = flow_angles(ua, va, wa)
+    if P[vp.P_VANE_ON] > 0.5:
+        alpha, beta = x[X_VANE], x[X_VANE + 1]
     alpha_m = alpha + _vane_sigma(alpha, spec) * noise_row[W_ALPHA]
     # alpha covers the full circle (atan2); keep the noisy reading in [-pi, pi].
     if alpha_m > math.pi:

@@ -29,12 +29,14 @@ from sitl_plant.models.equations_of_motion import (
     X_SURF,
     X_THRUST,
     X_VEL,
+    settle_truth_states,
     state_derivative,
 )
 from sitl_plant.models.integrator import sync_rig_velocity
 from sitl_plant.models.kinematics import quaternion_from_euler
 
 ELEVONS = (0, 1, 2, 3)
+ENV0 = np.zeros(N_ENV)  # trims are sought in still air
 ALPHA_CLMAX_SEARCH_DEG = np.arange(0.0, 60.0, 0.25)
 
 
@@ -149,7 +151,9 @@ def trim_level_flight(vehicle: Vehicle, speed: float, altitude: float, tables: A
             f"no trim at {speed:g} m/s, {altitude:g} m: drag needs only {thrust:.0f} N but idle thrust is "
             f"{vehicle.thrust_min_n:.0f} N (the vehicle would accelerate)"
         )
-    state = build_state(alpha, speed, altitude, _elevons(delta), thrust)
+    state = settle_truth_states(
+        build_state(alpha, speed, altitude, _elevons(delta), thrust), P, tables.as_tuple(), ENV0
+    )
     return Trim(vehicle, speed, altitude, alpha, _elevons(delta), thrust, state, command_for(state))
 
 
@@ -178,7 +182,7 @@ def trim_rig(vehicle: Vehicle, alpha: float = 0.0, tables: AeroTables | None = N
         raise TrimError(f"no rig balance at alpha = {math.degrees(alpha):.1f} deg: the elevons cannot hold it")
     delta = float(sol.x[0])
     _check_authority(vehicle, delta, speed)
-    state = rig_state(delta)
+    state = settle_truth_states(rig_state(delta), P, tables.as_tuple(), ENV0)
     return Trim(vehicle, speed, 0.0, alpha, _elevons(delta), 0.0, state, command_for(state))
 
 

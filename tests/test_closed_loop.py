@@ -24,14 +24,25 @@ PERIOD_S = 0.01
 
 @functools.cache
 def shipped_run(name: str, law: str, aero_moment_delta: float = 0.0) -> RunResult:
-    return run_scenario(load_scenario(name), law, aero_moment_delta=aero_moment_delta)
+    """On the design plant: these tests are about the law in the setting it was designed in (the truth
+    plant's are in tests/test_truth_model.py)."""
+    return run_scenario(load_scenario(name), law, aero_moment_delta=aero_moment_delta, plant="design")
 
 
-def test_all_five_scenarios_are_shipped():
-    assert set(shipped_scenarios()) == {"aoa-pulse", "climbing-turn", "cobra", "rig-aoa-pulse", "split-s"}
+def test_all_six_scenarios_are_shipped():
+    assert set(shipped_scenarios()) == {
+        "aoa-pulse",
+        "climbing-turn",
+        "cobra",
+        "rig-aoa-pulse",
+        "split-s",
+        "tunnel-aoa-pulse",
+    }
 
 
-@pytest.mark.parametrize("name", shipped_scenarios())
+# The tunnel test's inner-elevon-only pulse departs in yaw on our airframe; its failure rate is a Monte Carlo's
+# figure (tests/test_truth_model.py), not a flight that must succeed.
+@pytest.mark.parametrize("name", [n for n in shipped_scenarios() if n != "tunnel-aoa-pulse"])
 def test_ndi_do_flies_every_shipped_scenario(name):
     result = shipped_run(name, "ndi-do")
     expected = round(result.scenario.duration_s / PERIOD_S)
@@ -89,7 +100,7 @@ def torque_step_run(axis: int, torque: float, gain: float = 3.0) -> RunResult:
     times = np.arange(n) * PERIOD_S
     environment = environment_schedule(n, torque_body=disturbance_torque(times, tuple(vector), start_s=STEP_S))
     params = ParameterSet({"NDO_L_P": gain, "NDO_L_Q": gain, "NDO_L_R": gain})
-    return run_scenario(scenario, "ndi-do", parameters=params, environment=environment)
+    return run_scenario(scenario, "ndi-do", parameters=params, environment=environment, plant="design")
 
 
 @pytest.mark.parametrize(("axis", "torque"), [(1, 2e5), (1, -2e5), (0, 1e5), (2, 1e5)])
@@ -169,9 +180,9 @@ def mean_abs_error_deg(result: RunResult, column: int, channel: int, window: tup
 )
 def test_ndi_do_keeps_tracking_where_ndi_shows_a_steady_error(text, column, channel, window, measured_ratio):
     scenario = parse_scenario(text)
-    ndi = run_scenario(scenario, "ndi", aero_moment_delta=0.2)
-    ndido = run_scenario(scenario, "ndi-do", aero_moment_delta=0.2)
-    ndi_nominal = run_scenario(scenario, "ndi")
+    ndi = run_scenario(scenario, "ndi", aero_moment_delta=0.2, plant="design")
+    ndido = run_scenario(scenario, "ndi-do", aero_moment_delta=0.2, plant="design")
+    ndi_nominal = run_scenario(scenario, "ndi", plant="design")
     assert not ndi.diverged and not ndido.diverged
     e_ndi = mean_abs_error_deg(ndi, column, channel, window)
     e_ndido = mean_abs_error_deg(ndido, column, channel, window)

@@ -9,7 +9,18 @@ import sys
 
 import pytest
 
-RUN_KEYS = {"scenario", "law", "vehicle", "diverged", "divergence_reason", "sim_time_s", "wall_time_s", "metrics"}
+RUN_KEYS = {
+    "scenario",
+    "law",
+    "vehicle",
+    "plant",
+    "sensors",
+    "diverged",
+    "divergence_reason",
+    "sim_time_s",
+    "wall_time_s",
+    "metrics",
+}
 METRIC_KEYS = {
     "rmse_alpha_deg",
     "peak_q_deg_s",
@@ -29,12 +40,25 @@ def ndido_sim(*args: str) -> subprocess.CompletedProcess:
 
 def test_run_json_plot_and_csv(tmp_path):
     plot, table = tmp_path / "pulse.png", tmp_path / "pulse.csv"
-    result = ndido_sim("run", "rig-aoa-pulse", "--law", "ndi-do", "--json", "--plot", str(plot), "--csv", str(table))
+    result = ndido_sim(
+        "run",
+        "rig-aoa-pulse",
+        "--law",
+        "ndi-do",
+        "--plant",
+        "design",
+        "--json",
+        "--plot",
+        str(plot),
+        "--csv",
+        str(table),
+    )
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)  # stdout holds the JSON object alone
     assert set(report) >= RUN_KEYS
     assert set(report["metrics"]) >= METRIC_KEYS
     assert report["scenario"] == "rig-aoa-pulse" and report["vehicle"] == "scale-model"
+    assert report["plant"] == "design" and report["sensors"] == "perfect"
     assert report["diverged"] is False and report["divergence_reason"] is None
     assert report["sim_time_s"] == pytest.approx(15.0)
     assert 60.0 < report["metrics"]["max_alpha_deg"] < 125.0

@@ -73,7 +73,7 @@ def _fake_flier(track_below: float, diverge_from: float | None, recover: tuple[f
         }
 
     reference = {"channel": "q_deg_s", "units": "deg/s", "nominal_rmse": 1.0, "nominal_oscillation_rms": 0.5}
-    return lambda scenario, law: (fly, reference)
+    return lambda scenario, law, plant: (fly, reference)
 
 
 def test_sweep_logic_on_the_papers_ndi_do_shape(monkeypatch):

@@ -53,6 +53,19 @@ def _weight(limits, mask, j):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def axis_authority(g_matrix, limits, mask, out):
+    """|row k of G Delta| (N m at full deflection) for the roll, pitch and yaw axes, into out[3]: what the
+    active surfaces can do about each body axis. With the inner elevons alone the yaw row is exactly zero
+    (they make no yawing moment): the axis the middle loop must then fly without (middle_loop)."""
+    for k in range(3):
+        s = 0.0
+        for j in range(N_SURFACES):
+            a = _weight(limits, mask, j) * g_matrix[k, j]
+            s += a * a
+        out[k] = math.sqrt(s)
+
+
+@numba.njit(cache=True, error_model="numpy")
 def allocate_surfaces(g_matrix, demand, u_star, limits, lower, upper, mask, sigma_floor, out):
     """Deflections (rad) for a moment demand (N m), saturated to [lower, upper], into out[6].
 

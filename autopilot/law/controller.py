@@ -19,13 +19,13 @@ import numba
 import numpy as np
 
 from autopilot.law import parameters as prm
-from autopilot.law.allocate_surfaces import allocate_surfaces
+from autopilot.law.allocate_surfaces import allocate_surfaces, axis_authority
 from autopilot.law.disturbance_observer import disturbance_estimate, inertia_times, observer_update
 from autopilot.law.inner_loop import differentiating_filter, model_moment_term, moment_demand, rate_reference
 from autopilot.law.middle_loop import (
     angle_rate_reference,
     compensator_update,
-    invert_wind_axis_kinematics,
+    invert_on_reachable_axes,
     wind_axis_drift,
 )
 from autopilot.law.onboard_model import aero_forces_and_moments, control_effectiveness, flight_path_angles
@@ -78,8 +78,8 @@ TL_THRUST_C = 16
 N_TELEMETRY = 17
 
 # Workspace rows (each 6 wide).
-_W_COEFFS, _W_FORCES, _W_SCRATCH, _W_G, _W_BOX, _W_VEC, _W_DERIV = 0, 1, 2, 4, 7, 9, 18
-N_WORK_ROWS = 24
+_W_COEFFS, _W_FORCES, _W_SCRATCH, _W_G, _W_BOX, _W_VEC, _W_DERIV, _W_AUTH = 0, 1, 2, 4, 7, 9, 18, 24
+N_WORK_ROWS = 25
 
 
 def make_workspace() -> np.ndarray:
@@ -136,6 +136,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
         work[_W_VEC + 5, :3],
     )
     f_term, d_hat, i_omega = work[_W_VEC + 6, :3], work[_W_VEC + 7, :3], work[_W_VEC + 8, :3]
+    authority = work[_W_AUTH, :3]
 
     # What the flight computer has (Section 5.2.1).
     p, q, r = sensors[S_GYRO], sensors[S_GYRO + 1], sensors[S_GYRO + 2]
@@ -149,8 +150,11 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     mass = P[vp.P_MASS]
     thrust_c = setpoint[SP_THRUST]
 
-    # Nominal aerodynamics at the current state and the previous command u* (Eq. 16).
+    # Nominal aerodynamics at the current state and the previous command u* (Eq. 16), and G (Eq. 17).
     aero_forces_and_moments(alpha, beta, speed, rho, p, q, r, u_star, P, tables, coeffs, forces)
+    control_effectiveness(alpha, speed, rho, u_star, P, tables, derivatives, g_matrix)
+    limits = P[vp.P_SURF_LIMIT : vp.P_SURF_LIMIT + 6]
+    mask = int(params[prm.ALLOC_MASK])
 
     # Outer loop.
     if mode == MODE_TRAJECTORY:
@@ -204,7 +208,9 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
             vec_a[k] = x_dot_c[k] + cstate[CS_XI + k]
             telemetry[TL_X_C + k] = x_c[k]
             telemetry[TL_X_DOT_EPS + k] = cstate[CS_XI + k]
-        invert_wind_axis_kinematics(alpha, beta, vec_a, drift, omega_c)
+        # The middle loop asks only for rates the active surfaces can make (middle_loop: the tunnel test's mask).
+        axis_authority(g_matrix, limits, mask, authority)
+        invert_on_reachable_axes(alpha, beta, vec_a, drift, omega, authority, omega_c)
     cstate[CS_X_PREV] = alpha
     cstate[CS_X_PREV + 1] = beta
     cstate[CS_X_PREV + 2] = mu
@@ -225,8 +231,6 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     else:
         d_hat[:] = 0.0
     moment_demand(vec_b, f_term, d_hat, vec_a)
-    control_effectiveness(alpha, speed, rho, u_star, P, tables, derivatives, g_matrix)
-    limits = P[vp.P_SURF_LIMIT : vp.P_SURF_LIMIT + 6]
     lower, upper = work[_W_BOX], work[_W_BOX + 1]
     for j in range(6):
         reach = P[vp.P_SURF_RATE + j] * dt  # what the rate limit allows in one period
@@ -239,7 +243,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
         limits,
         lower,
         upper,
-        int(params[prm.ALLOC_MASK]),
+        mask,
         params[prm.ALLOC_SIGMA_MIN],
         command,
     )

@@ -62,6 +62,67 @@ def invert_wind_axis_kinematics(alpha, beta, rate_demand, drift, out):
     out[2] = -ca * vb + sa * cb * vm
 
 
+UNREACHABLE_AUTHORITY = 1e-6  # an axis with less than this share of the best axis's authority has no surface
+
+
+@numba.njit(cache=True, error_model="numpy")
+def invert_on_reachable_axes(alpha, beta, rate_demand, drift, omega, authority, out):
+    """w_c = g^-1 (rate_demand - f) when the surfaces can act on all three body axes; otherwise the rates of
+    the axes they cannot act on stay as measured and the others are the least-squares solution of
+    g w = rate_demand - f over them, into out[3] = [p, q, r].
+
+    With the inner elevons alone (the tunnel test) the yaw axis has no surface: r is what it is, q flies
+    alpha, and p splits between beta and mu as g's p column says: at high alpha body roll is wind-axis yaw
+    (beta_dot = p sin(alpha) - r cos(alpha)), so sideslip is held through roll, and near alpha = 0 roll is
+    bank. Equal weights on the three angle rates (all rad/s); the axis least reached is never asked for.
+    """
+    best = max(authority[0], max(authority[1], authority[2]))
+    reach0 = authority[0] > UNREACHABLE_AUTHORITY * best
+    reach1 = authority[1] > UNREACHABLE_AUTHORITY * best
+    reach2 = authority[2] > UNREACHABLE_AUTHORITY * best
+    if reach0 and reach1 and reach2:
+        invert_wind_axis_kinematics(alpha, beta, rate_demand, drift, out)
+        return
+    sa, ca = math.sin(alpha), math.cos(alpha)
+    cb = max(math.cos(beta), 1e-3)
+    tb = math.sin(beta) / cb
+    # g: rows alpha_dot, beta_dot, mu_dot; columns p, q, r (the kinematics above).
+    g00, g01, g02 = -tb * ca, 1.0, -tb * sa
+    g10, g11, g12 = sa, 0.0, -ca
+    g20, g21, g22 = ca / cb, 0.0, sa / cb
+    b0, b1, b2 = rate_demand[0] - drift[0], rate_demand[1] - drift[1], rate_demand[2] - drift[2]
+    reach = (reach0, reach1, reach2)
+    columns = ((g00, g10, g20), (g01, g11, g21), (g02, g12, g22))
+    for k in range(3):  # the unreachable rates as they are
+        if not reach[k]:
+            out[k] = omega[k]
+            b0 -= columns[k][0] * omega[k]
+            b1 -= columns[k][1] * omega[k]
+            b2 -= columns[k][2] * omega[k]
+    first, second = -1, -1
+    for k in range(3):
+        if reach[k]:
+            if first < 0:
+                first = k
+            else:
+                second = k
+    if first < 0:
+        return
+    a0, a1, a2 = columns[first]
+    if second < 0:  # one reachable axis: the scalar least squares
+        out[first] = (a0 * b0 + a1 * b1 + a2 * b2) / max(a0 * a0 + a1 * a1 + a2 * a2, 1e-12)
+        return
+    c0, c1, c2 = columns[second]
+    m00 = a0 * a0 + a1 * a1 + a2 * a2
+    m01 = a0 * c0 + a1 * c1 + a2 * c2
+    m11 = c0 * c0 + c1 * c1 + c2 * c2
+    y0 = a0 * b0 + a1 * b1 + a2 * b2
+    y1 = c0 * b0 + c1 * b1 + c2 * b2
+    det = max(m00 * m11 - m01 * m01, 1e-12)
+    out[first] = (m11 * y0 - m01 * y1) / det
+    out[second] = (m00 * y1 - m01 * y0) / det
+
+
 @numba.njit(cache=True, error_model="numpy")
 def angle_rate_reference(x_c, x, omegas, mudot_max, out):
     """x_dot_c = Omega (x_c - x), the mu error wrapped and mu_dot_c limited (Eq. 21), into out[3]."""

@@ -26,6 +26,9 @@ G_BETA0, G_BETA_INV, G_NBETA = 3, 4, 5
 G_DELTA0, G_DELTA_INV, G_NDELTA = 6, 7, 8
 
 C_X, C_Y, C_Z, C_L, C_M, C_N = 0, 1, 2, 3, 4, 5
+# Separation table columns (build_database.separation_table): the static attached share x0(alpha), and the
+# attached-minus-separated CZ and Cm* (about the reference point) at beta = 0.
+S_X0, S_CZ, S_CM = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -38,9 +41,10 @@ class AeroTables:
     grid: np.ndarray  # uniform-grid descriptor, radians
     surfaces: tuple[str, ...]
     active: np.ndarray  # [surface or 6 + rate, coefficient]: 1 where that table is not identically zero
+    separation: np.ndarray  # [alpha, S_*]: the truth model's static attached share and attached-minus-separated
 
-    def as_tuple(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        return (self.static, self.control, self.damping, self.grid, self.active)
+    def as_tuple(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return (self.static, self.control, self.damping, self.grid, self.active, self.separation)
 
 
 def _uniform(axis_deg: np.ndarray) -> tuple[float, float, float]:
@@ -76,6 +80,7 @@ def load_aero_database(path: Path = DATABASE_PATH) -> AeroTables:
                 grid=grid,
                 surfaces=tuple(str(s) for s in data["surfaces"]),
                 active=active,
+                separation=np.ascontiguousarray(data["separation"], dtype=np.float64),
             )
     return _CACHE[path]
 
@@ -110,7 +115,7 @@ def aero_coefficients(alpha, beta, p_hat, q_hat, r_hat, deflections, first, cg_s
     moment_scale multiplies the airframe's inherent moments (static and damping, about
     the CG) but not the control increments: the perturbation of Section 4.2.
     """
-    static, control, damping, grid, active = tables
+    static, control, damping, grid, active = tables[0], tables[1], tables[2], tables[3], tables[4]
     n_surfaces = control.shape[0]
     ia, fa = _cell(wrap_angle(alpha), grid[G_ALPHA0], grid[G_ALPHA_INV], grid[G_NALPHA])
     ib, fb = _cell(beta, grid[G_BETA0], grid[G_BETA_INV], grid[G_NBETA])
@@ -153,6 +158,33 @@ def aero_coefficients(alpha, beta, p_hat, q_hat, r_hat, deflections, first, cg_s
                     + v11 * control[j, ia + 1, idl + 1, k]
                 )
     out[C_M] += cg_shift_mac * (out[C_Z] - cz_airframe)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def static_separation(alpha, tables):
+    """x0(alpha): the attached share of the static flow (1 attached, 0 fully separated)."""
+    separation, grid = tables[5], tables[3]
+    ia, fa = _cell(wrap_angle(alpha), grid[G_ALPHA0], grid[G_ALPHA_INV], grid[G_NALPHA])
+    return (1.0 - fa) * separation[ia, S_X0] + fa * separation[ia + 1, S_X0]
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def add_unsteady_separation(alpha, beta, attached_share, cg_shift_mac, moment_scale, tables, out):
+    """The truth model's Goman-Khrabrov increment: C += (x - x0(alpha)) (C_att - C_sep)(alpha) cos^2(beta).
+
+    attached_share: x, the lagged attached share; at x = x0 the static tables are returned unchanged. The
+    normal force and its pitching moment only (no source gives a lateral part); Cm about the CG (Eq. 12)
+    and, as an inherent moment, scaled by moment_scale.
+    """
+    separation, grid = tables[5], tables[3]
+    ia, fa = _cell(wrap_angle(alpha), grid[G_ALPHA0], grid[G_ALPHA_INV], grid[G_NALPHA])
+    wa0 = 1.0 - fa
+    x0 = wa0 * separation[ia, S_X0] + fa * separation[ia + 1, S_X0]
+    share = (attached_share - x0) * math.cos(beta) ** 2  # the independence principle, as the static table
+    d_cz = share * (wa0 * separation[ia, S_CZ] + fa * separation[ia + 1, S_CZ])
+    d_cm = share * (wa0 * separation[ia, S_CM] + fa * separation[ia + 1, S_CM])
+    out[C_Z] += d_cz
+    out[C_M] += (d_cm + cg_shift_mac * d_cz) * moment_scale
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -29,7 +29,7 @@ from scipy.interpolate import PchipInterpolator
 
 from sitl_plant.aero.aero_database import DATABASE_PATH
 
-DATABASE_VERSION = 1
+DATABASE_VERSION = 2  # 2: the separation table of the truth model's unsteady aerodynamics
 
 COEFFICIENTS = ("CX", "CY", "CZ", "Cl", "Cm", "Cn")
 SURFACES = (
@@ -145,6 +145,35 @@ def deflection_shape(delta_deg: np.ndarray) -> np.ndarray:
     return np.sign(delta_deg) * effective
 
 
+# --- The truth model's unsteady aerodynamics (Goman-Khrabrov): the static normal force as a blend of a
+# fully attached (vortex intact) and a fully separated (broken-down) flow, CN = CN_sep + x (CN_att - CN_sep),
+# whose static share x0(alpha) follows from the static CN itself, so the blend at x = x0 is the table
+# exactly. CN_att: the Polhamus suction analogy continued (the vortex never bursts); CN_sep: the flat
+# plate, CN(90 deg) sin(alpha) (Hoerner). Reversed flow mirrors forward flow, as the static table does.
+FLAT_PLATE_CN = CN_HIGH_ALPHA[90.0]
+SEPARATION_FULLY_ATTACHED_DEG = 1.0  # below this att - sep -> 0 and x0 is 1 by definition
+
+
+def separation_table() -> np.ndarray:
+    """sep[alpha, k]: x0 (static attached share), dCZ_as and dCm*_as (attached minus separated, beta = 0)."""
+    folded = _fold_about_90(ALPHA_GRID_DEG)  # reversed flow mirrors forward flow
+    sign = np.sign(normal_force(ALPHA_GRID_DEG))  # CN's own sign: odd in alpha, positive on 0..180
+    a = np.radians(folded)
+    attached = POLHAMUS_KP * np.sin(a) * np.cos(a) + POLHAMUS_KV * np.sin(a) ** 2
+    separated = FLAT_PLATE_CN * np.sin(a)
+    static = np.abs(normal_force(ALPHA_GRID_DEG))
+    difference = attached - separated
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x0 = np.clip((static - separated) / difference, 0.0, 1.0)
+    x0 = np.where(folded < SEPARATION_FULLY_ATTACHED_DEG, 1.0, x0)
+    arm_mac = (X_REF - centre_of_pressure(ALPHA_GRID_DEG)) * ROOT_CHORD_PER_MAC
+    table = np.zeros((ALPHA_GRID_DEG.size, 3))
+    table[:, 0] = x0
+    table[:, 1] = -sign * difference
+    table[:, 2] = sign * difference * arm_mac
+    return table
+
+
 def static_table() -> np.ndarray:
     """C0[alpha, beta, coefficient]."""
     alpha, beta = np.meshgrid(ALPHA_GRID_DEG, BETA_GRID_DEG, indexing="ij")
@@ -210,6 +239,7 @@ def build() -> dict[str, np.ndarray]:
         "static": static_table(),
         "control": control_table(),
         "damping": damping_table(),
+        "separation": separation_table(),
         "coefficients": np.array(COEFFICIENTS),
         "surfaces": np.array(SURFACES),
         "rates": np.array(RATES),

@@ -15,8 +15,11 @@ import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
+
+from sitl_plant.aircraft.truth import PLANTS, RIG_ONLY, TruthModel, TruthModelError, parse_truth
 
 VEHICLE_NAMES = ("scale-model", "full-scale")
 N_SURFACES = 6
@@ -54,7 +57,27 @@ P_GRAVITY = 28
 P_SURF_LIMIT = 29  # 6 values
 P_SURF_RATE = P_SURF_LIMIT + N_SURFACES  # 6 values
 P_SURF_TAU = P_SURF_RATE + N_SURFACES  # 6 values
-N_PARAMETERS = P_SURF_TAU + N_SURFACES
+# The truth model's effects (sitl_plant/aircraft/truth.py): each *_ON is 1.0 when the plant flies it.
+P_GK_ON = P_SURF_TAU + N_SURFACES
+P_GK_TAU1 = P_GK_ON + 1  # Goman-Khrabrov relaxation time, in c/V
+P_GK_TAU2 = P_GK_ON + 2  # and its delay, in c/V
+P_ACT2_ON = P_GK_ON + 3  # second-order servos
+P_ACT_WN = P_GK_ON + 4  # rad/s
+P_ACT_ZETA = P_GK_ON + 5
+P_ACT_DEADBAND = P_GK_ON + 6  # half-width, rad
+P_ACT_DELAY = P_GK_ON + 7  # transport delay, s
+P_IMU_ON = P_GK_ON + 8
+P_IMU_TAU_GYRO = P_GK_ON + 9  # s
+P_IMU_TAU_ACCEL = P_GK_ON + 10  # s
+P_VANE_ON = P_GK_ON + 11
+P_VANE_DISTANCE = P_GK_ON + 12  # distance constant, m of air travelled
+P_VANE_ARM = P_GK_ON + 13  # m ahead of the CG
+P_AHRS_LATENCY = P_GK_ON + 14  # s
+P_COMPUTE_DELAY = P_GK_ON + 15  # fraction of the control period
+P_TUNNEL_TU = P_GK_ON + 16  # turbulence intensity (fraction of the tunnel speed)
+P_TUNNEL_SCALE = P_GK_ON + 17  # m
+P_TRUTH_ON = P_GK_ON + 18  # 1.0 when any effect with states of its own (GK, servos, IMU filter, vanes) is flown
+N_PARAMETERS = P_GK_ON + 19
 
 GRAVITY_M_S2 = 9.81  # Section 2.1: g is taken as 9.81 m/s^2
 
@@ -106,6 +129,7 @@ class Vehicle:
     default_speed_m_s: float  # [default_condition]: where a run starts when no condition is given
     default_altitude_m: float
     rig: Rig | None = None
+    truth: TruthModel = field(default_factory=TruthModel)  # the file's effects; `truth.active` ones are flown
     aero_moment_scale: float = 1.0
     mass_scale: float = 1.0
     rig_mode: bool = field(default=False)
@@ -114,6 +138,23 @@ class Vehicle:
         if enabled and self.rig is None:
             raise VehicleError(f"vehicle '{self.name}' has no wind-tunnel rig; only 'scale-model' does")
         return replace(self, rig_mode=enabled)
+
+    def with_plant(self, plant: str, effects: frozenset[str] | None = None) -> Vehicle:
+        """The plant to fly: "truth" (every effect the file enables, or `effects` among them) or "design"
+        (none: the model the autopilot carries)."""
+        if plant not in PLANTS:
+            raise VehicleError(f"unknown plant '{plant}'; choose one of: {', '.join(PLANTS)}")
+        names = frozenset() if plant == "design" else self.truth.enabled() if effects is None else effects
+        if not self.rig_mode:
+            names = names - RIG_ONLY
+        try:
+            return replace(self, truth=self.truth.activated(names))
+        except TruthModelError as exc:
+            raise VehicleError(f"{self.name}: {exc}") from None
+
+    @property
+    def plant(self) -> str:
+        return "truth" if self.truth.active else "design"
 
     def perturbed(
         self,
@@ -188,7 +229,37 @@ class Vehicle:
             p[P_RIG_ALPHA_MIN], p[P_RIG_ALPHA_MAX] = r.alpha_limits_rad
             p[P_RIG_BETA_MAX], p[P_RIG_BANK_MAX] = r.beta_limit_rad, r.bank_limit_rad
             p[P_RIG_STOP_K], p[P_RIG_STOP_C] = r.stop_stiffness_n_m_rad, r.stop_damping_n_m_s_rad
+        self._pack_truth(p)
         return p
+
+    def _pack_truth(self, p: np.ndarray) -> None:
+        t = self.truth
+        if t.is_active("unsteady_aero"):
+            p[P_GK_ON] = 1.0
+            p[P_GK_TAU1] = t.figure("unsteady_aero", "tau1_c_per_v")
+            p[P_GK_TAU2] = t.figure("unsteady_aero", "tau2_c_per_v")
+        if t.is_active("actuators"):
+            p[P_ACT2_ON] = 1.0
+            p[P_ACT_WN] = t.figure("actuators", "natural_frequency_rad_s")
+            p[P_ACT_ZETA] = t.figure("actuators", "damping_ratio")
+            p[P_ACT_DEADBAND] = 0.5 * math.radians(t.figure("actuators", "deadband_deg"))
+            p[P_ACT_DELAY] = t.figure("actuators", "transport_delay_s")
+        if t.is_active("imu_filter"):
+            p[P_IMU_ON] = 1.0
+            p[P_IMU_TAU_GYRO] = t.figure("imu_filter", "gyro_delay_s")
+            p[P_IMU_TAU_ACCEL] = t.figure("imu_filter", "accel_delay_s")
+        if t.is_active("vanes"):
+            p[P_VANE_ON] = 1.0
+            p[P_VANE_DISTANCE] = t.figure("vanes", "distance_constant_m")
+            p[P_VANE_ARM] = t.figure("vanes", "lever_arm_m")
+        if t.is_active("ahrs_latency"):
+            p[P_AHRS_LATENCY] = t.figure("ahrs_latency", "latency_s")
+        if t.is_active("computation_delay"):
+            p[P_COMPUTE_DELAY] = t.figure("computation_delay", "fraction_of_period")
+        p[P_TRUTH_ON] = max(p[P_GK_ON], p[P_IMU_ON], p[P_VANE_ON], p[P_ACT2_ON])
+        if t.is_active("tunnel_unsteadiness") and self.rig_mode:
+            p[P_TUNNEL_TU] = t.figure("tunnel_unsteadiness", "turbulence_intensity")
+            p[P_TUNNEL_SCALE] = t.figure("tunnel_unsteadiness", "length_scale_m")
 
 
 def _positive(table: dict, key: str, where: str) -> float:
@@ -256,15 +327,30 @@ def vehicle_from_toml(text: str, source: str = "<string>") -> Vehicle:
             default_speed_m_s=_positive(d, "speed_m_s", "[default_condition]"),
             default_altitude_m=float(d["altitude_m"]),
             rig=_rig_from_table(data["rig"]) if "rig" in data else None,
+            truth=parse_truth(data.get("truth", {}), rig_capable="rig" in data),
         )
+    except TruthModelError as exc:
+        raise VehicleError(f"{source}: {exc}") from None
     except (KeyError, TypeError, tomllib.TOMLDecodeError) as exc:
         raise VehicleError(f"{source}: malformed vehicle file ({exc})") from exc
 
 
+def is_vehicle_file(name: str) -> bool:
+    return name.endswith(".toml") or "/" in name
+
+
 @functools.cache
 def load_vehicle(name: str) -> Vehicle:
-    """One of the shipped vehicles, by name."""
+    """One of the shipped vehicles by name, or a vehicle file by path (a .toml in the shipped files' format)."""
+    if is_vehicle_file(name):
+        path = Path(name)
+        try:
+            return vehicle_from_toml(path.read_text(), source=str(path))
+        except (OSError, UnicodeDecodeError) as exc:
+            raise VehicleError(f"vehicle file '{name}' cannot be read: {exc}") from None
     if name not in VEHICLE_NAMES:
-        raise VehicleError(f"unknown vehicle '{name}'; choose one of: {', '.join(VEHICLE_NAMES)}")
+        raise VehicleError(
+            f"unknown vehicle '{name}'; choose one of: {', '.join(VEHICLE_NAMES)}, or a vehicle .toml path"
+        )
     text = resources.files("sitl_plant.aircraft").joinpath("data", f"{name}.toml").read_text()
     return vehicle_from_toml(text, source=f"{name}.toml")

@@ -293,3 +293,28 @@ def discrete_gust(
     inside = (phase >= 0.0) & (phase <= 1.0)
     magnitude = np.where(inside, 0.5 * amplitude * (1.0 - np.cos(2.0 * math.pi * phase)), 0.0)
     return magnitude[:, None] * direction[None, :]
+
+
+TUNNEL_STREAM = 2  # the tunnel series' PCG64 jump: apart from the sensor noise (0) and turn-on biases (1)
+
+
+def tunnel_unsteadiness(
+    n_samples: int, sample_period_s: float, tunnel_speed_m_s: float, intensity: float, scale_m: float, seed: int
+) -> np.ndarray:
+    """(n,) free-stream speed fluctuation of a wind tunnel (m/s), the truth model's tunnel unsteadiness.
+
+    The longitudinal Dryden form (first order) with sigma = intensity x speed and the integral scale
+    `scale_m`, sampled exactly as ``dryden_wind`` samples it, from PCG64(seed) jumped TUNNEL_STREAM times.
+    """
+    if n_samples < 1:
+        raise ValueError(f"n_samples must be at least 1, got {n_samples}")
+    speed = _check_positive("tunnel_speed_m_s", tunnel_speed_m_s)
+    out = np.zeros(n_samples)
+    sigma = float(intensity) * speed
+    if sigma == 0.0:
+        return out
+    a, b, c = _shaping_filter(sigma, _check_positive("scale_m", scale_m), speed, second_order=False)
+    ad, qd_sqrt, p_sqrt = _discretise(a, b, _check_positive("sample_period_s", sample_period_s))
+    noise = np.random.Generator(np.random.PCG64(seed).jumped(TUNNEL_STREAM)).standard_normal((n_samples, 1))
+    _propagate(ad, qd_sqrt, np.ascontiguousarray(c), p_sqrt @ noise[0], noise, out)
+    return out

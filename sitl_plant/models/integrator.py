@@ -13,7 +13,14 @@ import numba
 import numpy as np
 
 from sitl_plant.aircraft import vehicle as vp
-from sitl_plant.models.equations_of_motion import N_STATE, X_QUAT, X_VEL, state_derivative
+from sitl_plant.models.equations_of_motion import (
+    N_STATE,
+    X_AHRS_QUAT,
+    X_QUAT,
+    X_VEL,
+    integrated_states,
+    state_derivative,
+)
 from sitl_plant.models.kinematics import body_to_ned
 
 DEFAULT_STEP_S = 0.001  # the full-scale vehicle at 200 m/s is fast: 1 ms keeps RK4 well converged
@@ -53,21 +60,59 @@ def rk4_advance(x, cmd, env, P, tables, dt, work):
     Lets a caller that needed f(x) anyway (the accelerometer model) reuse it.
     """
     k1, k2, k3, k4, trial, coeffs = work[0], work[1], work[2], work[3], work[4], work[5]
-    for i in range(N_STATE):
+    n = integrated_states(P)  # the states beyond are constant: the trial copies them once
+    for i in range(n, N_STATE):
+        trial[i] = x[i]
+    for i in range(n):
         trial[i] = x[i] + 0.5 * dt * k1[i]
     state_derivative(trial, cmd, env, P, tables, k2, coeffs)
-    for i in range(N_STATE):
+    for i in range(n):
         trial[i] = x[i] + 0.5 * dt * k2[i]
     state_derivative(trial, cmd, env, P, tables, k3, coeffs)
-    for i in range(N_STATE):
+    for i in range(n):
         trial[i] = x[i] + dt * k3[i]
     state_derivative(trial, cmd, env, P, tables, k4, coeffs)
     sixth = dt / 6.0
-    for i in range(N_STATE):
+    for i in range(n):
         x[i] += sixth * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
     normalise_quaternion(x)
     if P[vp.P_RIG] > 0.5:
         sync_rig_velocity(x, P)
+
+
+def period_schedule(P: np.ndarray, dt: float, steps: int) -> tuple[int, int]:
+    """(command delay, AHRS latch) in RK4 steps of one control period of `steps` steps of `dt` s.
+
+    The truth model's computation delay (a fraction of the period) and the servos' transport delay hold
+    the previous command for the first `delay` steps; the AHRS reports the attitude it latched after step
+    `latch` (the period's end less its latency). Both round to the nearest step; 0 and `steps` when off.
+    """
+    period = dt * steps
+    delay = round((P[vp.P_COMPUTE_DELAY] * period + P[vp.P_ACT_DELAY]) / dt)
+    latency = round(P[vp.P_AHRS_LATENCY] / dt)
+    if not 0 <= delay < steps or not 0 <= latency < steps:
+        raise ValueError(
+            f"the truth model's command delay ({delay * dt * 1e3:g} ms) and AHRS latency ({latency * dt * 1e3:g} ms) "
+            f"must each stay below one control period ({period * 1e3:g} ms)"
+        )
+    return delay, steps - latency
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def latch_ahrs(x):
+    """The AHRS takes its sample now: it reports this attitude until the next latch."""
+    for i in range(4):
+        x[X_AHRS_QUAT + i] = x[X_QUAT + i]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def integrate_period(x, previous_cmd, cmd, env, P, tables, dt, steps, delay, latch, work):
+    """One control period of `steps` RK4 steps: previous_cmd held for the first `delay` steps (the
+    computation and transport delay), cmd after; the AHRS's sample latched after step `latch`."""
+    for s in range(steps):
+        rk4_step(x, previous_cmd if s < delay else cmd, env, P, tables, dt, work)
+        if s + 1 == latch:
+            latch_ahrs(x)
 
 
 @numba.njit(cache=True, error_model="numpy")

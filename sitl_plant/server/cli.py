@@ -22,6 +22,7 @@ from mavlink_bridge.tlog import SITL_FLUSH_DELAY_S, TlogRecorder
 from ndido_process.cli_arguments import nonnegative_int, port_number, speed_factor
 from ndido_process.realtime import use_realtime_scheduling
 from ndido_process.stop_flag import StopFlag
+from sitl_plant.aircraft.truth import DEFAULT_PLANT, PLANTS
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, Vehicle, VehicleError, load_vehicle
 from sitl_plant.sensors import SAMPLE_PERIOD_S
 from sitl_plant.server.plant_server import EXIT_DISCONNECTED, EXIT_OK, PlantServer
@@ -79,6 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rig", action="store_true", help="3-DOF wind-tunnel rig instead of free flight (scale-model)")
     parser.add_argument(
         "--sensors", choices=("perfect", "realistic"), default="realistic", help="sensor model (default realistic)"
+    )
+    parser.add_argument(
+        "--plant",
+        choices=PLANTS,
+        default=DEFAULT_PLANT,
+        help=(
+            "truth: the vehicle file's truth model (unsteady aerodynamics, servo, sensor and computation dynamics, "
+            "each sourced); design: the model the autopilot carries (default %(default)s)"
+        ),
     )
     parser.add_argument(
         "--seed", type=nonnegative_int, default=0, help="sensor-noise and turn-on-bias seed (default 0)"
@@ -161,16 +171,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         except OSError as exc:
             log(f"cannot listen on {host}:{args.port}: {exc}")
             return EXIT_ERROR
-        plant = Plant(vehicle, args.sensors == "realistic", args.seed, steps)  # trims and compiles (or loads)
+        plant = Plant(vehicle, args.sensors == "realistic", args.seed, steps, args.plant)  # trims, compiles or loads
         if stop.requested:  # a signal during the (possibly long) compilation: never announce the endpoint
             log(f"stop (signal {stop.signal_name}) before listening")
             return EXIT_OK
         endpoint = f"tcp:{link.local_address[0]}:{link.local_address[1]}"
         speed = "max" if math.isinf(args.speed) else f"{args.speed:g}"
         log(
-            f"start: {vehicle.name}{' on the rig' if vehicle.rig_mode else ''}, {args.sensors} sensors "
-            f"(seed {args.seed}), {args.clock} clock at speed {speed}, RK4 {plant.dt * 1e3:g} ms; "
-            f"{describe_trim(plant.trim)}; listening on {endpoint}"
+            f"start: {vehicle.name}{' on the rig' if vehicle.rig_mode else ''}, {args.plant} plant, "
+            f"{args.sensors} sensors (seed {args.seed}), {args.clock} clock at speed {speed}, "
+            f"RK4 {plant.dt * 1e3:g} ms; {describe_trim(plant.trim)}; listening on {endpoint}"
         )
         print(f"{PROG} listening on {endpoint}", flush=True)
         server = PlantServer(

@@ -20,10 +20,13 @@ import numpy as np
 
 from mavlink_bridge.geodesy import EARTH_RADIUS_M, ORIGIN_LAT_DEG, ORIGIN_LON_DEG
 from sitl_plant.aero.aero_database import load_aero_database
+from sitl_plant.aircraft import vehicle as vp
+from sitl_plant.aircraft.truth import DEFAULT_PLANT
 from sitl_plant.aircraft.vehicle import Vehicle
 from sitl_plant.environment.atmosphere import density, isa
-from sitl_plant.models.equations_of_motion import N_COMMAND, N_ENV, N_STATE, X_POS, X_RATE, state_derivative
-from sitl_plant.models.integrator import rk4_step
+from sitl_plant.environment.turbulence import tunnel_unsteadiness
+from sitl_plant.models.equations_of_motion import E_WIND, N_COMMAND, N_ENV, N_STATE, X_POS, X_RATE, state_derivative
+from sitl_plant.models.integrator import integrate_period, period_schedule
 from sitl_plant.sensors import (
     N_NOISE,
     N_SENSORS,
@@ -38,6 +41,7 @@ from sitl_plant.sensors import (
     SAMPLE_PERIOD_US,
     SensorSpec,
     draw_turn_on_bias,
+    ground_truth_parameters,
     measure,
 )
 from sitl_plant.trim import Trim, trim_level_flight, trim_rig
@@ -45,6 +49,7 @@ from sitl_plant.trim import Trim, trim_level_flight, trim_rig
 STANDARD_GRAVITY = 9.80665  # mG of HIL_STATE_QUATERNION
 ZERO_CELSIUS_K = 273.15
 NOISE_CHUNK = 4096  # sensor-noise rows drawn at a time (row-major draws: chunking gives the same stream)
+TUNNEL_SAMPLES = 60_000  # the tunnel fluctuation's length in ticks: 600 s, the longest scenario
 
 # Float wire values (wire_f), already in MAVLink units.
 F_VANE_ALPHA = 0
@@ -99,9 +104,14 @@ def _wire_float(value):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def wire_values(x, cmd, env, P, tables, spec, noise_row, bias, truth_spec, zeros, work, sensors, truth, wire_f, wire_i):
+def wire_values(
+    x, cmd, env, P, truth_P, tables, spec, noise_row, bias, truth_spec, zeros, work, sensors, truth, wire_f, wire_i
+):
     """Sample the sensors at state x (as ndido_sim's closed loop: state_derivative, then measure) and
     write every MAVLink field value of the tick into wire_f / wire_i. Returns whether x is finite.
+
+    The ground truth (HIL_STATE_QUATERNION's airspeed and specific force) is measured with truth_P: the
+    plant's parameters without the truth model's sensing (filters, vanes, latency), so it is the state's.
 
     Air data travel as pressures at the measured barometric altitude h = pressure_alt, rounded to float32
     first so that a receiver recomputing from the float32 field gets bit-identical values:
@@ -113,7 +123,7 @@ def wire_values(x, cmd, env, P, tables, spec, noise_row, bias, truth_spec, zeros
     xdot, coeffs = work[W_XDOT], work[W_COEFFS]
     state_derivative(x, cmd, env, P, tables, xdot, coeffs)  # only the actuator rows depend on cmd
     measure(x, xdot, env, P, spec, noise_row, bias, sensors)
-    measure(x, xdot, env, P, truth_spec, zeros, zeros, truth)  # perfect sensors: the ground truth
+    measure(x, xdot, env, truth_P, truth_spec, zeros, zeros, truth)  # perfect, undelayed: the ground truth
 
     wire_f[F_VANE_ALPHA] = _wire_float(sensors[S_ALPHA])
     wire_f[F_VANE_BETA] = _wire_float(sensors[S_BETA])
@@ -150,13 +160,50 @@ def wire_values(x, cmd, env, P, tables, spec, noise_row, bias, truth_spec, zeros
 
 @numba.njit(cache=True, error_model="numpy")
 def advance_period(
-    x, cmd, env, P, tables, dt, steps, spec, noise_row, bias, truth_spec, zeros, work, sensors, truth, wire_f, wire_i
+    x,
+    previous_cmd,
+    cmd,
+    env,
+    next_env,
+    P,
+    truth_P,
+    tables,
+    dt,
+    steps,
+    delay,
+    latch,
+    spec,
+    noise_row,
+    bias,
+    truth_spec,
+    zeros,
+    work,
+    sensors,
+    truth,
+    wire_f,
+    wire_i,
 ):
-    """One control period in one call: `steps` RK4 steps holding cmd, then the next tick's wire values."""
-    for _ in range(steps):
-        rk4_step(x, cmd, env, P, tables, dt, work)
+    """One control period in one call: `steps` RK4 steps (previous_cmd held for the first `delay`, the AHRS
+    latched after step `latch`: integrator.integrate_period) in env, then the next tick's wire values in
+    next_env."""
+    integrate_period(x, previous_cmd, cmd, env, P, tables, dt, steps, delay, latch, work)
     return wire_values(
-        x, cmd, env, P, tables, spec, noise_row, bias, truth_spec, zeros, work, sensors, truth, wire_f, wire_i
+        x,
+        cmd,
+        next_env,
+        P,
+        truth_P,
+        tables,
+        spec,
+        noise_row,
+        bias,
+        truth_spec,
+        zeros,
+        work,
+        sensors,
+        truth,
+        wire_f,
+        wire_i,
     )
 
 
@@ -169,25 +216,37 @@ def _param_or(value: float, default: float) -> float:
 
 
 class Plant:
-    """State, time, command and sensor-noise stream of one simulated vehicle (no I/O)."""
+    """State, time, command, sensor-noise and tunnel streams of one simulated vehicle (no I/O).
 
-    def __init__(self, vehicle: Vehicle, realistic_sensors: bool, seed: int, steps_per_period: int) -> None:
+    `vehicle` is the nominal airframe: the trims are its, as ndido-sim's are; `plant` chooses what is flown
+    from them, the truth model (every effect the vehicle file enables) or the design model.
+    """
+
+    def __init__(
+        self, vehicle: Vehicle, realistic_sensors: bool, seed: int, steps_per_period: int, plant: str = DEFAULT_PLANT
+    ) -> None:
         self.vehicle = vehicle
-        self.P = vehicle.parameters()
+        self.plant = plant
+        self.P = vehicle.with_plant(plant).parameters()
+        self.truth_P = ground_truth_parameters(self.P)
         self.tables = load_aero_database().as_tuple()
         self.steps = steps_per_period
         self.dt = SAMPLE_PERIOD_S / steps_per_period
+        self.delay, self.latch = period_schedule(self.P, self.dt, self.steps)
         self.realistic = realistic_sensors
         self.seed = seed
         self.spec = (SensorSpec() if realistic_sensors else SensorSpec.perfect()).as_array()
         self.truth_spec = SensorSpec.perfect().as_array()
         self.bias = draw_turn_on_bias(seed) if realistic_sensors else np.zeros(N_NOISE)
         self.zeros = np.zeros(N_NOISE)
-        self.env = np.zeros(N_ENV)  # no wind: the in-process runs the SITL must match have none either
+        # No wind (the in-process runs the SITL must match have none either) but, on the truth rig, the tunnel's
+        # free-stream fluctuation: one row per tick, TUNNEL_SAMPLES long, repeating beyond.
+        self.env = np.zeros((TUNNEL_SAMPLES, N_ENV))
         # controls[j] * scale[j] -> command in rad (surfaces) and N (thrust), as the protocol normalises them.
         self.scale = np.append(vehicle.surface_limits_rad, vehicle.thrust_max_n)
         self.x = np.zeros(N_STATE)
         self.cmd = np.zeros(N_COMMAND)
+        self.previous_cmd = np.zeros(N_COMMAND)  # what the actuators hold until the command delay has passed
         self._controls = np.zeros(N_COMMAND)
         self.work = np.zeros((N_WORK, N_STATE))
         self.sensors = np.zeros(N_SENSORS)
@@ -228,17 +287,28 @@ class Plant:
         self.trim = trim
         self.x[:] = trim.state
         self.cmd[:] = trim.command
+        self.previous_cmd[:] = trim.command
         self.tick = 0
         if self.realistic:
             # draw_sensor_noise's stream, drawn a chunk at a time: row k is the noise of tick k.
             self._rng = np.random.Generator(np.random.PCG64(self.seed))
             self._noise = self._rng.standard_normal((NOISE_CHUNK, N_NOISE))
+        if self.P[vp.P_TUNNEL_TU] > 0.0:  # ndido-sim's series for the same seed, so the two agree
+            self.env[:, E_WIND] = tunnel_unsteadiness(
+                TUNNEL_SAMPLES,
+                SAMPLE_PERIOD_S,
+                self.P[vp.P_RIG_SPEED],
+                self.P[vp.P_TUNNEL_TU],
+                self.P[vp.P_TUNNEL_SCALE],
+                self.seed,
+            )
         self._sample(
             wire_values(
                 self.x,
                 self.cmd,
-                self.env,
+                self.env[0],
                 self.P,
+                self.truth_P,
                 self.tables,
                 self.spec,
                 self._noise[0],
@@ -265,8 +335,13 @@ class Plant:
         np.multiply(c, self.scale, out=self.cmd)
         return True
 
+    def _env(self, tick: int) -> np.ndarray:
+        return self.env[tick % TUNNEL_SAMPLES]
+
     def advance(self) -> None:
-        """Integrate one control period holding the command, then sample the new tick."""
+        """Integrate one control period (the previous command held through the command delay, then this
+        period's), then sample the new tick."""
+        env = self._env(self.tick)
         self.tick += 1
         row = self.tick % NOISE_CHUNK
         if row == 0 and self._rng is not None:
@@ -274,12 +349,17 @@ class Plant:
         self._sample(
             advance_period(
                 self.x,
+                self.previous_cmd,
                 self.cmd,
-                self.env,
+                env,
+                self._env(self.tick),
                 self.P,
+                self.truth_P,
                 self.tables,
                 self.dt,
                 self.steps,
+                self.delay,
+                self.latch,
                 self.spec,
                 self._noise[row],
                 self.bias,
@@ -292,17 +372,23 @@ class Plant:
                 self._wire_i,
             )
         )
+        self.previous_cmd[:] = self.cmd
 
     def _warm_up(self) -> None:
         """Compile (or load from numba's cache) the per-period call now, on scratch copies, not at the first tick."""
         advance_period(
             self.x.copy(),
+            self.previous_cmd,
             self.cmd,
-            self.env,
+            self.env[0],
+            self.env[0],
             self.P,
+            self.truth_P,
             self.tables,
             self.dt,
             self.steps,
+            self.delay,
+            self.latch,
             self.spec,
             self._noise[0],
             self.bias,

@@ -1,0 +1,133 @@
+"""The truth model's effects: what the plant flies beyond the design model the autopilot inverts.
+
+The design model (the autopilot's onboard model, and the plant with no effect active) is the static
+aerodynamic tables, first-order actuators at their commanded positions, still air, the nominal mass and
+inertia, and sensors that report the state when it is sampled. The truth model adds, each effect a
+separate switch in the vehicle TOML (``[truth.<effect>]``) with its figures and their source:
+
+  unsteady_aero        Goman-Khrabrov separation state: the static tables' separated-flow share of the
+                       normal force (and of its pitching moment) lags alpha (tau1, tau2 in c/V)
+  surface_interaction  the effectiveness of a surface depending on its neighbours and on sideslip
+  actuators            second-order servo (natural frequency, damping), deadband, transport delay
+  imu_filter           the IMU's anti-alias low-pass filter (its group delay, as a first-order lag)
+  vanes                flow-angle vanes with dynamics (a distance constant) on a lever arm ahead of the CG
+  ahrs_latency         the AHRS attitude reported late
+  computation_delay    the command computed from sample k acting a fraction of a period later
+  tunnel_unsteadiness  on the rig: the free stream's turbulence intensity
+
+An effect whose figures no source gives is declared with ``enabled = false`` and says so in its
+``source``: it is left off, never invented. ``docs/model.md`` tabulates truth against design.
+Units: SI and seconds; degrees only in ``*_deg`` keys.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+EFFECTS: dict[str, dict[str, tuple[float, float]]] = {  # effect -> {figure: (lowest, highest) physical value}
+    "unsteady_aero": {"tau1_c_per_v": (0.0, 100.0), "tau2_c_per_v": (0.0, 100.0)},
+    "surface_interaction": {},
+    "actuators": {
+        "natural_frequency_rad_s": (1.0, 2000.0),
+        "damping_ratio": (0.05, 5.0),
+        "deadband_deg": (0.0, 5.0),
+        "transport_delay_s": (0.0, 0.1),
+    },
+    "imu_filter": {"gyro_delay_s": (0.0, 0.1), "accel_delay_s": (0.0, 0.1)},
+    "vanes": {"distance_constant_m": (0.0, 100.0), "lever_arm_m": (-50.0, 50.0)},
+    "ahrs_latency": {"latency_s": (0.0, 0.1)},
+    "computation_delay": {"fraction_of_period": (0.0, 1.0)},
+    "tunnel_unsteadiness": {"turbulence_intensity": (0.0, 0.05), "length_scale_m": (0.01, 100.0)},
+}
+RIG_ONLY = frozenset({"tunnel_unsteadiness"})
+PLANTS = ("truth", "design")  # what --plant chooses: every enabled effect, or none
+DEFAULT_PLANT = PLANTS[0]
+
+
+class TruthModelError(ValueError):
+    """A [truth.*] table that cannot be used: the message names the effect, the key and what is allowed."""
+
+
+@dataclass(frozen=True)
+class Effect:
+    name: str
+    enabled: bool
+    figures: dict[str, float]
+    source: str
+
+
+@dataclass(frozen=True)
+class TruthModel:
+    """The vehicle file's effects (enabled or not, each with its source) and those a plant flies."""
+
+    effects: dict[str, Effect] = field(default_factory=dict)
+    active: frozenset[str] = frozenset()
+
+    def enabled(self) -> frozenset[str]:
+        """The effects the file switches on: what ``--plant truth`` flies."""
+        return frozenset(name for name, e in self.effects.items() if e.enabled)
+
+    def figure(self, effect: str, key: str) -> float:
+        return self.effects[effect].figures[key]
+
+    def is_active(self, effect: str) -> bool:
+        return effect in self.active
+
+    def activated(self, names: frozenset[str]) -> TruthModel:
+        unknown = names - set(EFFECTS)
+        if unknown:
+            raise TruthModelError(f"unknown truth effect(s) {sorted(unknown)}; choose from: {', '.join(EFFECTS)}")
+        off = sorted(n for n in names if n not in self.effects or not self.effects[n].enabled)
+        if off:
+            raise TruthModelError(
+                f"truth effect(s) {off} are off in this vehicle's file (no sourced figures): "
+                f"the enabled ones are {', '.join(sorted(self.enabled())) or 'none'}"
+            )
+        return TruthModel(self.effects, frozenset(names))
+
+
+def parse_truth(table: dict, rig_capable: bool, where: str = "[truth]") -> TruthModel:
+    """The [truth] table of a vehicle file, validated: every effect with `enabled`, its figures in range and
+    a non-empty `source`; unknown effects or keys are refused."""
+    if not isinstance(table, dict):
+        raise TruthModelError(f"{where} must be a table of [truth.<effect>] tables")
+    effects = {}
+    for name, body in table.items():
+        here = f"{where}.{name}" if where != "[truth]" else f"[truth.{name}]"
+        if name not in EFFECTS:
+            raise TruthModelError(f"{here}: unknown effect; choose from: {', '.join(EFFECTS)}")
+        if name in RIG_ONLY and not rig_capable:
+            raise TruthModelError(f"{here}: a rig effect, but this vehicle has no [rig]")
+        effects[name] = _effect(name, body, here)
+    return TruthModel(effects)
+
+
+def _effect(name: str, body: object, here: str) -> Effect:
+    if not isinstance(body, dict):
+        raise TruthModelError(f"{here} must be a table")
+    allowed = set(EFFECTS[name]) | {"enabled", "source"}
+    unknown = set(body) - allowed
+    if unknown:
+        raise TruthModelError(f"{here}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+    source = body.get("source")
+    if not isinstance(source, str) or not source.strip():
+        raise TruthModelError(f"{here}: every effect needs a 'source' (where its figures come from, or why none)")
+    enabled = body.get("enabled")
+    if not isinstance(enabled, bool):
+        raise TruthModelError(f"{here}: 'enabled' must be true or false")
+    figures = {}
+    for key, (lo, hi) in EFFECTS[name].items():
+        if key not in body:
+            if enabled:
+                raise TruthModelError(f"{here}: missing '{key}' (allowed {lo:g}..{hi:g})")
+            continue
+        value = body[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise TruthModelError(f"{here}: '{key}' must be a finite number, got {value!r}")
+        if not lo <= value <= hi:
+            raise TruthModelError(f"{here}: '{key}' = {value:g} is outside its physical range {lo:g}..{hi:g}")
+        figures[key] = float(value)
+    if enabled and not EFFECTS[name]:
+        raise TruthModelError(f"{here}: this effect has no model to enable (its figures were never sourced)")
+    return Effect(name, enabled, figures, source.strip())
