@@ -1,0 +1,329 @@
+"""The truth model against the design model: each effect alone against its own analytic behaviour, the design
+plant against today's pinned figures, bad vehicle files and --plant values, and the tunnel test's failure rate.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autopilot.scenario import load_scenario
+from ndido_sim.run import T_Q, metrics, run_scenario
+from sitl_plant.aero.aero_database import C_Z, load_aero_database
+from sitl_plant.aircraft import vehicle as vp
+from sitl_plant.aircraft.vehicle import VehicleError, load_vehicle, vehicle_from_toml
+from sitl_plant.models.equations_of_motion import (
+    N_COMMAND,
+    N_ENV,
+    N_STATE,
+    X_AHRS_QUAT,
+    X_GK_ALPHA,
+    X_GYRO_F,
+    X_QUAT,
+    X_RATE,
+    X_SURF,
+    X_VANE,
+    settle_truth_states,
+    state_derivative,
+)
+from sitl_plant.models.integrator import integrate_period, period_schedule, rk4_step, sync_rig_velocity
+from sitl_plant.models.kinematics import quaternion_from_euler
+from sitl_plant.sensors import N_BIAS, N_NOISE, N_SENSORS, S_ALPHA, S_GYRO, S_QUAT, SensorSpec, measure
+from sitl_plant.trim import build_state, trim_rig
+
+REPO = Path(__file__).resolve().parent.parent
+TABLES = load_aero_database().as_tuple()
+ENV = np.zeros(N_ENV)
+DT = 0.001
+RIG = load_vehicle("scale-model").with_rig(True)
+
+
+def parameters_with(vehicle, *effects: str) -> np.ndarray:
+    return vehicle.with_plant("truth", frozenset(effects)).parameters()
+
+
+def rig_state(alpha: float, P: np.ndarray) -> np.ndarray:
+    x = build_state(alpha, RIG.rig.tunnel_speed_m_s, 0.0, np.zeros(6), 0.0)
+    sync_rig_velocity(x, P)
+    return x
+
+
+def test_every_effect_a_file_enables_has_its_source_and_the_design_plant_has_none() -> None:
+    for name in ("full-scale", "scale-model"):
+        vehicle = load_vehicle(name)
+        for effect in vehicle.truth.effects.values():
+            assert len(effect.source) > 20, f"{name} {effect.name}: a source, or why none"
+        design = vehicle.with_plant("design").parameters()
+        assert design[vp.P_TRUTH_ON] == 0.0 and design[vp.P_COMPUTE_DELAY] == 0.0
+        np.testing.assert_array_equal(design, vehicle.parameters())  # design = what the autopilot carries
+    assert not load_vehicle("scale-model").truth.effects["surface_interaction"].enabled  # no source: left off
+
+
+# --- unsteady aerodynamics ------------------------------------------------------------------------------
+
+
+def normal_force_loop(rate_deg_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sweep alpha 0 -> 70 -> 0 deg at a constant rate on the rig (the lagged-alpha state integrated, the
+    attitude prescribed): (alpha grid, CZ on the way up, CZ on the way down)."""
+    P = parameters_with(RIG, "unsteady_aero")
+    grid = np.radians(np.arange(5.0, 66.0, 5.0))
+    rate = math.radians(rate_deg_s)
+    lagged, xdot, coeffs = 0.0, np.zeros(N_STATE), np.zeros(6)
+    up, down = np.zeros(grid.size), np.zeros(grid.size)
+    cmd = np.zeros(N_COMMAND)
+    for sweep, sign in ((up, 1.0), (down, -1.0)):
+        alpha = 0.0 if sign > 0 else math.radians(70.0)
+        targets = list(grid) if sign > 0 else list(grid[::-1])
+        while targets:
+            x = rig_state(alpha, P)
+            x[X_RATE + 1] = sign * rate
+            x[X_GK_ALPHA] = lagged
+            state_derivative(x, cmd, ENV, P, TABLES, xdot, coeffs)
+            if (sign > 0 and alpha >= targets[0]) or (sign < 0 and alpha <= targets[0]):
+                index = int(np.argmin(np.abs(grid - targets.pop(0))))
+                sweep[index] = coeffs[C_Z]
+            lagged += xdot[X_GK_ALPHA] * DT
+            alpha += sign * rate * DT
+    return grid, up, down
+
+
+def test_unsteady_aero_draws_a_hysteresis_loop_that_closes_as_the_rate_falls() -> None:
+    """Goman-Khrabrov: pitching up the attached share lags (more normal force than static), pitching down it
+    lags the other way; the loop's width falls with alpha_dot and is gone quasi-statically."""
+    _, fast_up, fast_down = normal_force_loop(60.0)
+    _, slow_up, slow_down = normal_force_loop(0.5)
+    fast, slow = np.max(np.abs(fast_up - fast_down)), np.max(np.abs(slow_up - slow_down))
+    assert fast > 0.1  # a loop of more than 0.1 in CN at 60 deg/s, tau2 = 5 c/V
+    assert np.all(-fast_up >= -fast_down - 1e-9)  # CN up the stroke >= down it (CZ = -CN)
+    assert slow < 0.01 * fast  # quasi-statically it closes
+
+
+def test_the_static_limit_of_the_unsteady_aero_is_the_design_table() -> None:
+    design, truth = RIG.parameters(), parameters_with(RIG, "unsteady_aero")
+    for alpha_deg in (10.0, 35.0, 50.0, 80.0, 110.0):
+        x = rig_state(math.radians(alpha_deg), truth)
+        settle_truth_states(x, truth, TABLES, ENV)
+        cmd, c_design, c_truth = np.zeros(N_COMMAND), np.zeros(6), np.zeros(6)
+        state_derivative(x, cmd, ENV, design, TABLES, np.zeros(N_STATE), c_design)
+        state_derivative(x, cmd, ENV, truth, TABLES, np.zeros(N_STATE), c_truth)
+        np.testing.assert_allclose(c_truth, c_design, atol=1e-12)
+
+
+# --- actuators ------------------------------------------------------------------------------------------
+
+
+def servo_step(P: np.ndarray, step: float, seconds: float = 1.0) -> np.ndarray:
+    x, cmd, work = rig_state(0.0, P), np.zeros(N_COMMAND), np.zeros((6, N_STATE))
+    cmd[0] = step
+    history = []
+    for _ in range(round(seconds / DT)):
+        rk4_step(x, cmd, ENV, P, TABLES, DT, work)
+        history.append(x[X_SURF])
+    return np.array(history)
+
+
+def test_servo_step_response_matches_its_natural_frequency_and_damping() -> None:
+    P = parameters_with(RIG, "actuators")
+    P[vp.P_ACT_DEADBAND] = 0.0  # the linear servo alone
+    wn, zeta = P[vp.P_ACT_WN], P[vp.P_ACT_ZETA]
+    step = math.radians(5.0)
+    history = servo_step(P, step)
+    wd = wn * math.sqrt(1.0 - zeta * zeta)
+    peak = int(np.argmax(history))
+    assert (peak + 1) * DT == pytest.approx(math.pi / wd, abs=0.002)
+    overshoot = (history[peak] - step) / step
+    assert overshoot == pytest.approx(math.exp(-math.pi * zeta / math.sqrt(1.0 - zeta * zeta)), abs=0.005)
+    assert history[-1] == pytest.approx(step, abs=math.radians(0.01))
+
+
+def test_the_servo_deadband_leaves_it_within_its_width_of_the_command() -> None:
+    P = parameters_with(RIG, "actuators")
+    half_band = P[vp.P_ACT_DEADBAND]
+    assert half_band == pytest.approx(math.radians(0.25))  # 5 us of a 400 us / 40 deg servo, half each side
+    step = math.radians(5.0)
+    history = servo_step(P, step, seconds=2.0)
+    assert abs(history[-1] - step) <= half_band + 1e-9
+    assert abs(history[-1] - history[-100]) < 1e-6  # at rest: nothing drives it inside the band
+    small = servo_step(P, 0.8 * half_band, seconds=0.5)  # a command inside the band: never moves
+    assert np.max(np.abs(small)) == 0.0
+
+
+def test_the_command_delay_holds_the_previous_command_for_its_fraction_of_the_period() -> None:
+    vehicle = load_vehicle("full-scale")
+    P = parameters_with(vehicle, "computation_delay")
+    delay, latch = period_schedule(P, DT, 10)
+    assert delay == round(0.64 * 10) and latch == 10  # 6.4 ms to the nearest 1 ms step; no AHRS latency
+    x = build_state(0.05, 200.0, 3000.0, np.zeros(6), 30000.0)
+    held, new = np.zeros(N_COMMAND), np.zeros(N_COMMAND)
+    held[6] = new[6] = 30000.0
+    new[0] = math.radians(5.0)
+    moving = []
+    for _ in range(10):  # one step at a time: when does the surface start to move?
+        integrate_period(
+            x, held, new, ENV, P, TABLES, DT, 1, 0 if len(moving) >= delay else 1, 1, np.zeros((6, N_STATE))
+        )
+        moving.append(x[X_SURF] > 1e-12)
+    assert moving == [False] * delay + [True] * (10 - delay)
+
+
+# --- sensing --------------------------------------------------------------------------------------------
+
+
+def measured(x: np.ndarray, P: np.ndarray) -> np.ndarray:
+    xdot, out = np.zeros(N_STATE), np.zeros(N_SENSORS)
+    state_derivative(x, np.zeros(N_COMMAND), ENV, P, TABLES, xdot, np.zeros(6))
+    measure(x, xdot, ENV, P, SensorSpec.perfect().as_array(), np.zeros(N_NOISE), np.zeros(N_BIAS), out)
+    return out
+
+
+def test_vanes_lag_by_their_distance_constant_and_see_the_lever_arm() -> None:
+    P = parameters_with(RIG, "vanes")
+    speed, distance, arm = RIG.rig.tunnel_speed_m_s, P[vp.P_VANE_DISTANCE], P[vp.P_VANE_ARM]
+    alpha, q = math.radians(20.0), 1.5
+    x = rig_state(alpha, P)
+    settle_truth_states(x, P, TABLES, ENV)
+    x[X_RATE + 1] = q
+    xdot = np.zeros(N_STATE)
+    state_derivative(x, np.zeros(N_COMMAND), ENV, P, TABLES, xdot, np.zeros(6))
+    # settled at the still vane (q = 0 when settled): now it moves toward alpha - q l / V at V / distance
+    target = alpha - q * arm / speed
+    assert xdot[X_VANE] == pytest.approx((target - x[X_VANE]) * speed / distance, rel=1e-9)
+    assert measured(x, P)[S_ALPHA] == x[X_VANE]  # the flight computer reads the vane, not the flow
+
+
+def test_the_imu_reads_its_anti_alias_filter() -> None:
+    vehicle = load_vehicle("full-scale")
+    P = parameters_with(vehicle, "imu_filter")
+    x = build_state(0.05, 200.0, 3000.0, np.zeros(6), 30000.0)
+    settle_truth_states(x, P, TABLES, ENV)
+    x[X_RATE] = 0.7  # a roll rate the filter has not seen yet
+    xdot = np.zeros(N_STATE)
+    state_derivative(x, np.zeros(N_COMMAND), ENV, P, TABLES, xdot, np.zeros(6))
+    assert xdot[X_GYRO_F] == pytest.approx(0.7 / P[vp.P_IMU_TAU_GYRO])
+    assert measured(x, P)[S_GYRO] == x[X_GYRO_F] == 0.0
+
+
+def test_the_ahrs_reports_the_attitude_of_its_latency_ago() -> None:
+    vehicle = load_vehicle("full-scale")
+    P = parameters_with(vehicle, "ahrs_latency")
+    delay, latch = period_schedule(P, DT, 10)
+    assert (delay, latch) == (0, 9)  # 1.19 ms: latched one 1 ms step before the period's end
+    x = build_state(0.0, 200.0, 3000.0, np.zeros(6), 30000.0)
+    settle_truth_states(x, P, TABLES, ENV)
+    x[X_QUAT : X_QUAT + 4] = quaternion_from_euler(0.0, 0.0, 0.0)
+    cmd = np.zeros(N_COMMAND)
+    cmd[6] = 30000.0
+    x[X_RATE] = 1.0  # 1 rad/s of roll: 1 ms is 1 mrad of attitude
+    integrate_period(x, cmd, cmd, ENV, P, TABLES, DT, 10, delay, latch, np.zeros((6, N_STATE)))
+    reported, true = measured(x, P)[S_QUAT : S_QUAT + 4], x[X_QUAT : X_QUAT + 4]
+    assert not np.array_equal(reported, true)
+    np.testing.assert_array_equal(reported, x[X_AHRS_QUAT : X_AHRS_QUAT + 4])
+    lag = 2.0 * math.atan2(reported[1], reported[0]) - 2.0 * math.atan2(true[1], true[0])
+    assert lag == pytest.approx(-1.0e-3, rel=0.05)
+
+
+# --- the plants -----------------------------------------------------------------------------------------
+
+
+def test_the_design_plant_reproduces_the_pinned_cobra_figures() -> None:
+    """docs/results' Cobra before the truth model (rates mode, all surfaces): the law is unchanged there."""
+    cobra = load_scenario("cobra")
+    nominal = {law: metrics(run_scenario(cobra, law, plant="design")) for law in ("ndi", "ndi-do")}
+    plus30 = {
+        law: metrics(run_scenario(cobra, law, plant="design", aero_moment_delta=0.3)) for law in ("ndi", "ndi-do")
+    }
+    assert [round(nominal[law]["rmse_q_deg_s"], 2) for law in ("ndi", "ndi-do")] == [7.27, 7.20]
+    assert [round(plus30[law]["rmse_q_deg_s"], 2) for law in ("ndi", "ndi-do")] == [8.31, 7.37]
+
+
+def test_the_truth_plant_is_the_default_and_differs() -> None:
+    cobra = load_scenario("cobra")
+    truth, design = run_scenario(cobra, "ndi"), run_scenario(cobra, "ndi", plant="design")
+    assert truth.plant == "truth" and design.plant == "design"
+    assert not np.allclose(truth.truth[:, T_Q], design.truth[:, T_Q], atol=1e-3)
+
+
+def test_a_trim_is_an_equilibrium_of_the_truth_plant() -> None:
+    trim = trim_rig(RIG, math.radians(30.0))
+    P = RIG.with_plant("truth").parameters()
+    xdot = np.zeros(N_STATE)
+    state_derivative(trim.state, trim.command, ENV, P, TABLES, xdot, np.zeros(6))
+    assert np.max(np.abs(xdot[X_RATE : X_RATE + 3])) < 1e-6 and np.max(np.abs(xdot[X_GK_ALPHA:])) < 1e-9
+
+
+# --- bad input ------------------------------------------------------------------------------------------
+
+SHIPPED = (REPO / "sitl_plant/aircraft/data/full-scale.toml").read_text()
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        (('source = "InvenSense', 'comment = "InvenSense'), "unknown key"),
+        (("gyro_delay_s = 0.0048", "gyro_delay_s = 5.0"), "outside its physical range"),
+        (("enabled = true\ntau1_c_per_v = 0.0\n", 'enabled = "yes"\ntau1_c_per_v = 0.0\n'), "'enabled' must be"),
+        (("[truth.vanes]", "[truth.flutter]"), "unknown effect"),
+    ],
+)
+def test_a_bad_truth_table_is_refused_naming_the_effect(change: tuple[str, str], words: str) -> None:
+    old, new = change
+    assert old in SHIPPED
+    with pytest.raises(VehicleError, match=words):
+        vehicle_from_toml(SHIPPED.replace(old, new, 1), "bad.toml")
+
+
+def test_an_effect_without_a_source_is_refused() -> None:
+    lines = SHIPPED.splitlines(keepends=True)
+    first_source = next(i for i, line in enumerate(lines) if line.startswith('source = "tau2'))
+    text = "".join(lines[:first_source] + lines[first_source + 1 :])
+    with pytest.raises(VehicleError, match="needs a 'source'"):
+        vehicle_from_toml(text, "bad.toml")
+
+
+def _ndido_sim(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "ndido_sim.cli", *args], capture_output=True, text=True, timeout=300, check=False
+    )
+
+
+def test_the_cli_refuses_a_bad_vehicle_file_and_an_unknown_plant_with_exit_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SHIPPED.replace("gyro_delay_s = 0.0048", "gyro_delay_s = -1.0"))
+    result = _ndido_sim("run", "cobra", "--vehicle", str(bad))
+    assert result.returncode == 2 and "gyro_delay_s" in result.stderr and "physical range" in result.stderr
+    result = _ndido_sim("run", "cobra", "--plant", "lab")
+    assert result.returncode == 2 and "truth" in result.stderr and "design" in result.stderr
+    result = _ndido_sim("run", "cobra", "--effects", "surface_interaction")
+    assert result.returncode == 2 and "off in this vehicle's file" in result.stderr
+
+
+def test_run_json_says_which_plant_flew(tmp_path: Path) -> None:
+    result = _ndido_sim("run", "cobra", "--effects", "vanes,imu_filter", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["plant"] == "truth" and report["effects"] == ["imu_filter", "vanes"]
+
+
+# --- the tunnel test ------------------------------------------------------------------------------------
+
+
+def test_the_tunnel_pulse_failure_rate_comes_from_a_seeded_campaign() -> None:
+    """The inner elevons alone, realistic sensors, truth rig: a small campaign per law; its failure rate is
+    what it is (docs/results has the large one), but it is reproducible and within its interval."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ndido_sim.montecarlo import run_campaign
+
+    with ThreadPoolExecutor(1) as executor:
+        first = run_campaign("tunnel-aoa-pulse", "ndi-do", 4, 7, executor).to_dict()
+        again = run_campaign("tunnel-aoa-pulse", "ndi-do", 4, 7, executor).to_dict()
+    assert first["plant"] == "truth" and first["runs"] == 4
+    assert first["failures"] == again["failures"] and first["failure_rate"] == first["failures"] / 4
+    lo, hi = first["failure_rate_ci95"]
+    assert lo <= first["failure_rate"] <= hi
