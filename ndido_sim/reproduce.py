@@ -1,10 +1,11 @@
 """``ndido-sim reproduce``: regenerate every figure and table we can set beside the paper's.
 
-Writes ``<out>/README.md`` and its PNG figures from scratch, by flying the shipped
-scenarios on our plant. Each item gives the paper's figure, ours, and whether the
-paper's qualitative claim (NDI-DO better than NDI, and by how much) holds on our
-model. Our database is not the paper's (docs/model.md), so figures differ; the
-report says so where they do, and nothing is tuned to match.
+Writes ``<out>/README.md`` and its PNG figures from scratch, by flying the shipped scenarios on both of our
+plants: the design model (the one the controller inverts, the paper's own simulation setting) and the truth
+model (what the plant flies beyond it, each effect from its source: docs/model.md). Each item gives the
+paper's figure beside ours on each plant, and whether the paper's qualitative claim holds on each; then how
+much each truth effect alone contributes, and Monte Carlo campaigns on the truth plant. Our database is not
+the paper's, so figures differ; the report says so where they do, and nothing is tuned to match.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import math
 import platform
 import subprocess
 import sys
+from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,9 +25,12 @@ import numpy as np
 
 from autopilot.scenario import load_scenario
 from ndido_sim.errors import UsageError
+from ndido_sim.plant_options import DESIGN_PLANT, TRUTH_PLANT, PlantChoice
 from ndido_sim.run import T_P, T_Q, T_TIME, RunResult, metrics, run_scenario
+from sitl_plant.aircraft.vehicle import load_vehicle
 
 LAWS = ("ndi", "ndi-do", "indi")  # the laws the paper compares (its studies; the law table may hold more)
+PLANTS = {"design": DESIGN_PLANT, "truth": TRUTH_PLANT}
 PAPER = {
     "cobra_rmse_q_reduction": 0.772,
     "cobra_peak_q_deg_s": {"ndi": 59.0, "ndi-do": 44.0},
@@ -33,15 +38,16 @@ PAPER = {
     "split_s_rmse_reduction": 0.83,
     "aero_moment_margin": {"ndi": 0.04, "ndi-do": 0.41},
     "aero_moment_band_ndi_do": (0.27, 0.41),
-    "rig_max_alpha_deg": {"ndi": 86.26, "ndi-do": 109.28, "indi": 94.9},
-    "rig_settling_rmse_deg": {"ndi": 0.54, "ndi-do": 0.15, "indi": 2.70},
+    # The pre-test simulation, all surfaces (Section 5.1, Figs. 17, 18, 23; Section 6 for INDI and Table 3).
+    "pretest_max_alpha_deg": {"ndi": 86.26, "ndi-do": 109.28, "indi": 94.9},
+    "pretest_settling_rmse_deg": {"ndi": 0.54, "ndi-do": 0.15, "indi": 2.70},
+    # The wind-tunnel test, inner elevons only (Section 5.2.2, Fig. 20).
+    "tunnel_max_alpha_deg": {"ndi": 72.9, "ndi-do": 99.19},
 }
 COBRA_COMMAND_DEG_S = 40.0
-COBRA_TABLE_HEADER = (
-    "| plant | pitch-rate RMSE NDI / NDI-DO (deg/s) | NDI-DO RMSE reduction "
-    "| peak q in the pull-up NDI / NDI-DO (deg/s) | overshoot of 40 deg/s NDI / NDI-DO |\n|---|---|---|---|---|"
-)
 PULL_UP_S = (2.0, 6.0)
+ATTRIBUTION_SCENARIOS = ("cobra", "tunnel-aoa-pulse")
+MONTE_CARLO_SCENARIOS = ("cobra", "rig-aoa-pulse", "tunnel-aoa-pulse")
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,7 @@ class Settings:
     aero_stop: float
     mass_step: float
     monte_carlo_runs: int
+    attribution_runs: int
     seed: int = 2026
 
     extended_step: float = 0.1
@@ -67,10 +74,13 @@ class Settings:
                 aero_stop=0.4,
                 mass_step=0.4,
                 monte_carlo_runs=4,
+                attribution_runs=2,
                 extended_step=0.5,
                 extended_stop=1.0,
             )
-        return cls(quick=False, aero_step=0.01, aero_stop=0.6, mass_step=0.1, monte_carlo_runs=500)
+        return cls(
+            quick=False, aero_step=0.01, aero_stop=0.6, mass_step=0.1, monte_carlo_runs=500, attribution_runs=100
+        )
 
 
 @dataclass
@@ -92,15 +102,24 @@ def _holds(condition: bool) -> str:
     return "**holds**" if condition else "**does not hold**"
 
 
+def _fmt(value, digits: int = 2) -> str:
+    return f"{value:.{digits}f}" if isinstance(value, int | float) and math.isfinite(value) else "-"
+
+
 def pull_up_peak(result: RunResult) -> float:
     t = result.truth[:, T_TIME]
     window = (t >= PULL_UP_S[0]) & (t <= PULL_UP_S[1])
     return math.degrees(float(np.max(result.truth[window, T_Q])))
 
 
-def _fly(name: str, laws=LAWS, **options) -> dict[str, RunResult]:
+def _fly(name: str, laws=LAWS, plant: PlantChoice = TRUTH_PLANT, **options) -> dict[str, RunResult]:
     scenario = load_scenario(name)
-    return {law: run_scenario(scenario, law, **options) for law in laws}
+    return {law: run_scenario(scenario, law, **plant.options(), **options) for law in laws}
+
+
+def _fly_both(name: str, laws=LAWS, **options) -> dict[str, dict[str, RunResult]]:
+    """{plant: {law: result}} on the design and the truth plant."""
+    return {label: _fly(name, laws, plant, **options) for label, plant in PLANTS.items()}
 
 
 def _figure(results: dict[str, RunResult], out: Path, filename: str, title: str) -> str:
@@ -110,160 +129,274 @@ def _figure(results: dict[str, RunResult], out: Path, filename: str, title: str)
     return f"![{title}]({filename})"
 
 
-def cobra_section(report: Report, out: Path) -> None:
-    nominal = _fly("cobra")
-    perturbed = _fly("cobra", laws=("ndi", "ndi-do"), aero_moment_delta=0.3)
-    rows, figures = [], {}
-    for label, runs in (("nominal plant", nominal), ("inherent moments +30%", perturbed)):
-        m = {law: metrics(r) for law, r in runs.items()}
-        reduction = 1.0 - m["ndi-do"]["rmse_q_deg_s"] / m["ndi"]["rmse_q_deg_s"]
-        peaks = {law: pull_up_peak(r) for law, r in runs.items()}
-        overshoot = {law: (p - COBRA_COMMAND_DEG_S) / COBRA_COMMAND_DEG_S for law, p in peaks.items()}
-        figures[label] = {
-            "rmse_q_deg_s": {law: v["rmse_q_deg_s"] for law, v in m.items()},
-            "rmse_reduction": reduction,
-            "peak_q_deg_s": peaks,
-            "overshoot": overshoot,
-        }
-        rows.append(
-            f"| {label} | {m['ndi']['rmse_q_deg_s']:.2f} / {m['ndi-do']['rmse_q_deg_s']:.2f} | "
-            f"{100 * reduction:.1f}% (paper 77.2%) | {peaks['ndi']:.1f} / {peaks['ndi-do']:.1f} (paper 59 / 44) | "
-            f"{100 * overshoot['ndi']:.1f}% / {100 * overshoot['ndi-do']:.1f}% (paper 47.5% / 10%) |"
-        )
-    report.figures["cobra"] = figures
-    nom = figures["nominal plant"]
-    per = figures["inherent moments +30%"]
-    body = f"""
-Paper Section 4.1.1, Figs. 6-8: q_c 0 -> 40 -> -11.6 -> 0 deg/s at 200 m/s, 3000 m (`cobra`).
+def _figures_of(runs: dict[str, dict[str, RunResult]], out: Path, stem: str, title: str) -> str:
+    return "\n\n".join(
+        _figure(by_law, out, f"{stem}-{plant}.png", f"{title}, {plant} plant") for plant, by_law in runs.items()
+    )
 
-{COBRA_TABLE_HEADER}
+
+def _status(result: RunResult) -> str:
+    return f"diverged at {result.sim_time_s:.1f} s" if result.diverged else "flown"
+
+
+# --- Cobra ------------------------------------------------------------------------------------------------
+
+
+def _cobra_figures(runs: dict[str, RunResult]) -> dict:
+    m = {law: metrics(r) for law, r in runs.items()}
+    peaks = {law: pull_up_peak(r) for law, r in runs.items()}
+    return {
+        "rmse_q_deg_s": {law: v["rmse_q_deg_s"] for law, v in m.items()},
+        "rmse_reduction": 1.0 - m["ndi-do"]["rmse_q_deg_s"] / m["ndi"]["rmse_q_deg_s"],
+        "peak_q_deg_s": peaks,
+        "overshoot": {law: (p - COBRA_COMMAND_DEG_S) / COBRA_COMMAND_DEG_S for law, p in peaks.items()},
+        "diverged": {law: r.diverged for law, r in runs.items()},
+    }
+
+
+def _cobra_claim(f: dict) -> bool:
+    return f["rmse_reduction"] > 0.05 and f["overshoot"]["ndi-do"] < f["overshoot"]["ndi"]
+
+
+def cobra_section(report: Report, out: Path) -> None:
+    nominal = _fly_both("cobra")
+    perturbed = _fly_both("cobra", laws=("ndi", "ndi-do"), aero_moment_delta=0.3)
+    figures = {
+        plant: {"nominal": _cobra_figures(nominal[plant]), "moments +30%": _cobra_figures(perturbed[plant])}
+        for plant in PLANTS
+    }
+    report.figures["cobra"] = figures
+    rows = []
+    for case in ("nominal", "moments +30%"):
+        d, t = figures["design"][case], figures["truth"][case]
+        rows += [
+            f"| {case}: pitch-rate RMSE NDI / NDI-DO (deg/s) | {d['rmse_q_deg_s']['ndi']:.2f} / "
+            f"{d['rmse_q_deg_s']['ndi-do']:.2f} | {t['rmse_q_deg_s']['ndi']:.2f} / {t['rmse_q_deg_s']['ndi-do']:.2f} "
+            "| - |",
+            f"| {case}: NDI-DO's RMSE reduction | {100 * d['rmse_reduction']:.1f}% | {100 * t['rmse_reduction']:.1f}% "
+            "| 77.2% |",
+            f"| {case}: peak q in the pull-up NDI / NDI-DO (deg/s) | {d['peak_q_deg_s']['ndi']:.1f} / "
+            f"{d['peak_q_deg_s']['ndi-do']:.1f} | {t['peak_q_deg_s']['ndi']:.1f} / {t['peak_q_deg_s']['ndi-do']:.1f} "
+            "| 59 / 44 |",
+            f"| {case}: overshoot of 40 deg/s NDI / NDI-DO | {100 * d['overshoot']['ndi']:.1f}% / "
+            f"{100 * d['overshoot']['ndi-do']:.1f}% | {100 * t['overshoot']['ndi']:.1f}% / "
+            f"{100 * t['overshoot']['ndi-do']:.1f}% | 47.5% / 10% |",
+            f"| {case}: claim holds | {_holds(_cobra_claim(d))} | {_holds(_cobra_claim(t))} | |",
+        ]
+    body = f"""
+Paper Section 4.1.1, Figs. 6-8: q_c 0 -> 40 -> -11.6 -> 0 deg/s at 200 m/s, 3000 m (`cobra`), rates mode,
+all surfaces. The claim: "NDI-DO tracks better than NDI (RMSE reduced by a clear margin), with less
+overshoot".
+
+| item | design plant | truth plant | paper |
+|---|---|---|---|
 {chr(10).join(rows)}
 
-Claim "NDI-DO tracks better than NDI, with less overshoot": on the nominal plant
-{_holds(nom["rmse_reduction"] > 0.05)} (reduction {100 * nom["rmse_reduction"]:.1f}%); with a 30% error in the
-inherent moments {_holds(per["rmse_reduction"] > 0.05 and per["overshoot"]["ndi-do"] < per["overshoot"]["ndi"])}
-(reduction {100 * per["rmse_reduction"]:.1f}%, overshoot {100 * per["overshoot"]["ndi"]:.1f}% -> \
-{100 * per["overshoot"]["ndi-do"]:.1f}%).
+On the design plant the controller's model is the plant, so nominal NDI cancels the dynamics almost exactly
+and the observer has little to remove: the paper's 77.2% cannot appear there. The truth plant is where the
+comparison means something: its unsteady aerodynamics, sensor lags and computation delay are model errors
+neither law was designed against (the attribution section says which of them matter). Most of the RMSE left
+on either plant is the rate-limited (60 deg/s) response to the 51.6 deg/s command step at 6 s, which no law
+can remove.
 
-Why ours differs: our controller's onboard model is exactly the nominal plant, so nominal NDI
-cancels the dynamics almost perfectly and the observer has little to remove; the paper's NDI
-overshot to 59 deg/s, which suggests their simulation carried a model error their NDI could
-not cancel. The observer's advantage appears on our plant as soon as the model is wrong. Most of
-our remaining RMSE is the rate-limited (60 deg/s) response to the 51.6 deg/s command step at 6 s,
-which no law can remove.
-
-{_figure(nominal, out, "cobra.png", "Cobra, nominal plant: NDI, NDI-DO and INDI")}
-
-{_figure(perturbed, out, "cobra-moments-plus-30pct.png", "Cobra, plant inherent moments +30%")}
+{_figures_of(nominal, out, "cobra", "Cobra: NDI, NDI-DO and INDI")}
 """
     report.add("Cobra (Figs. 6, 7, 8)", body)
 
 
+# --- Split-S ----------------------------------------------------------------------------------------------
+
+
 def split_s_section(report: Report, out: Path) -> None:
-    runs = _fly("split-s")
-    m = {law: metrics(r) for law, r in runs.items()}
-    red_p = 1.0 - m["ndi-do"]["rmse_p_deg_s"] / m["ndi"]["rmse_p_deg_s"]
-    red_q = 1.0 - m["ndi-do"]["rmse_q_deg_s"] / m["ndi"]["rmse_q_deg_s"]
-    peak_p = {law: math.degrees(float(np.max(np.abs(r.truth[:, T_P])))) for law, r in runs.items()}
-    report.figures["split_s"] = {
-        "rmse_p_reduction": red_p,
-        "rmse_q_reduction": red_q,
-        "peak_p_deg_s": peak_p,
-        "metrics": m,
-    }
+    runs = _fly_both("split-s")
+    figures = {}
+    for plant, by_law in runs.items():
+        m = {law: metrics(r) for law, r in by_law.items()}
+        figures[plant] = {
+            "rmse_p_deg_s": {law: v["rmse_p_deg_s"] for law, v in m.items()},
+            "rmse_q_deg_s": {law: v["rmse_q_deg_s"] for law, v in m.items()},
+            "rmse_p_reduction": 1.0 - m["ndi-do"]["rmse_p_deg_s"] / m["ndi"]["rmse_p_deg_s"],
+            "rmse_q_reduction": 1.0 - m["ndi-do"]["rmse_q_deg_s"] / m["ndi"]["rmse_q_deg_s"],
+            "peak_p_deg_s": {law: math.degrees(float(np.max(np.abs(r.truth[:, T_P])))) for law, r in by_law.items()},
+        }
+    report.figures["split_s"] = figures
+    d, t = figures["design"], figures["truth"]
+
+    def laws(f: dict, key: str, digits: int = 2) -> str:
+        return " / ".join(_fmt(f[key][law], digits) for law in LAWS)
+
+    def claim(f: dict) -> bool:
+        return f["rmse_p_reduction"] > 0.83 and f["rmse_q_reduction"] > 0.83
+
     body = f"""
 Paper Section 4.1.2, Figs. 10-12: p_c 100 deg/s to inverted, then q_c 30 deg/s, idle in the dive (`split-s`).
+The claim: "NDI-DO reduces both rate RMSEs by over 83%".
 
-| | NDI | NDI-DO | INDI | NDI-DO vs NDI | paper |
-|---|---|---|---|---|---|
-| roll-rate RMSE (deg/s) | {m["ndi"]["rmse_p_deg_s"]:.2f} | {m["ndi-do"]["rmse_p_deg_s"]:.2f} | \
-{m["indi"]["rmse_p_deg_s"]:.2f} | {_pct(-red_p)} | over -83% |
-| pitch-rate RMSE (deg/s) | {m["ndi"]["rmse_q_deg_s"]:.2f} | {m["ndi-do"]["rmse_q_deg_s"]:.2f} | \
-{m["indi"]["rmse_q_deg_s"]:.2f} | {_pct(-red_q)} | over -83% |
-| peak roll rate (deg/s) | {peak_p["ndi"]:.1f} | {peak_p["ndi-do"]:.1f} | {peak_p["indi"]:.1f} | | |
+| item | design plant | truth plant | paper |
+|---|---|---|---|
+| roll-rate RMSE NDI / NDI-DO / INDI (deg/s) | {laws(d, "rmse_p_deg_s")} | {laws(t, "rmse_p_deg_s")} | - |
+| pitch-rate RMSE NDI / NDI-DO / INDI (deg/s) | {laws(d, "rmse_q_deg_s")} | {laws(t, "rmse_q_deg_s")} | - |
+| NDI-DO vs NDI, roll / pitch | {_pct(-d["rmse_p_reduction"])} / {_pct(-d["rmse_q_reduction"])} | \
+{_pct(-t["rmse_p_reduction"])} / {_pct(-t["rmse_q_reduction"])} | over -83% |
+| peak roll rate NDI / NDI-DO / INDI (deg/s) | {laws(d, "peak_p_deg_s", 1)} | {laws(t, "peak_p_deg_s", 1)} | - |
+| claim holds | {_holds(claim(d))} | {_holds(claim(t))} | |
 
-Claim "NDI-DO reduces both RMSEs by over 83%": {_holds(red_p > 0.83 and red_q > 0.83)} on our nominal plant,
-for the reason given under the Cobra: with an exact onboard model there is little for the observer
-to remove, and the RMSE is dominated by the actuator-rate-limited response to the command steps.
+The RMSE is dominated on both plants by the actuator-rate-limited response to the command steps.
 
-{_figure(runs, out, "split-s.png", "Split-S, nominal plant")}
+{_figures_of(runs, out, "split-s", "Split-S")}
 """
     report.add("Split-S (Figs. 10-12)", body)
 
 
-def rig_section(report: Report, out: Path) -> None:
-    runs = _fly("rig-aoa-pulse")
-    m = {law: metrics(r) for law, r in runs.items()}
-    report.figures["rig_aoa_pulse"] = {
-        law: {"max_alpha_deg": v["max_alpha_deg"], "settling_rmse_alpha_deg": v["settling_rmse_alpha_deg"]}
-        for law, v in m.items()
-    }
+# --- the rig: the pre-test simulation and the tunnel test ------------------------------------------------
+
+
+def _alpha_figures(by_law: dict[str, RunResult]) -> dict:
+    out = {}
+    for law, r in by_law.items():
+        m = metrics(r)
+        out[law] = {
+            "max_alpha_deg": m["max_alpha_deg"],
+            "settling_rmse_alpha_deg": m["settling_rmse_alpha_deg"],
+            "diverged": r.diverged,
+            "sim_time_s": r.sim_time_s,
+        }
+    return out
+
+
+def pretest_section(report: Report, out: Path) -> None:
+    runs = _fly_both("rig-aoa-pulse")
+    figures = {plant: _alpha_figures(by_law) for plant, by_law in runs.items()}
+    report.figures["rig_aoa_pulse"] = figures
     rows = "\n".join(
-        f"| {law} | {m[law]['max_alpha_deg']:.2f} | {PAPER['rig_max_alpha_deg'][law]:.2f} | "
-        f"{m[law]['settling_rmse_alpha_deg']:.2f} | {PAPER['rig_settling_rmse_deg'][law]:.2f} |"
+        f"| {law} | {_fmt(figures['design'][law]['max_alpha_deg'])} | {_fmt(figures['truth'][law]['max_alpha_deg'])} "
+        f"| {PAPER['pretest_max_alpha_deg'][law]:.2f} | {_fmt(figures['design'][law]['settling_rmse_alpha_deg'])} | "
+        f"{_fmt(figures['truth'][law]['settling_rmse_alpha_deg'])} | {PAPER['pretest_settling_rmse_deg'][law]:.2f} |"
         for law in LAWS
     )
-    order_max = m["ndi-do"]["max_alpha_deg"] > m["ndi"]["max_alpha_deg"]
-    order_settle = (
-        m["ndi-do"]["settling_rmse_alpha_deg"]
-        < m["ndi"]["settling_rmse_alpha_deg"]
-        < m["indi"]["settling_rmse_alpha_deg"]
-    )
-    body = f"""
-Paper Sections 5.1 and 6, Figs. 17 and 23: the scale model on the 3-DOF rig at 30 m/s, alpha_c
-0 -> 120 -> 0 deg, inner elevons only (`rig-aoa-pulse`; the paper gives no timing, ours holds
-120 deg from 1 s to 5 s). Settling RMSE is Table 3's: alpha over 9-15 s about its final value.
 
-| law | max alpha (deg) | paper | settling RMSE (deg) | paper |
-|---|---|---|---|---|
+    def claims(f: dict) -> tuple[bool, bool]:
+        larger = f["ndi-do"]["max_alpha_deg"] > f["ndi"]["max_alpha_deg"]
+        settle = [f[law]["settling_rmse_alpha_deg"] for law in ("ndi-do", "ndi", "indi")]
+        return larger, all(math.isfinite(s) for s in settle) and settle[0] < settle[1] < settle[2]
+
+    (d_larger, d_settle), (t_larger, t_settle) = claims(figures["design"]), claims(figures["truth"])
+    body = f"""
+Paper Section 5.1, Figs. 17, 18 and 23 (and Section 6 for INDI and Table 3): the pre-test simulation of the
+tunnel experiment, the scale model on the 3-DOF rig at 30 m/s, alpha_c 0 -> 120 -> 0 deg with all surfaces
+(Fig. 18 commands the outer elevons and the wingtip rudders too), perfect sensors (`rig-aoa-pulse`; the paper
+gives no timing, ours holds 120 deg from 1 s to 5 s). Settling RMSE is Table 3's: alpha over 9-15 s about its
+final value.
+
+| law | max alpha, design | truth | paper | settling RMSE, design | truth | paper |
+|---|---|---|---|---|---|---|
 {rows}
 
-Claims: "NDI-DO reaches a larger alpha than NDI" {_holds(order_max)}
-({m["ndi-do"]["max_alpha_deg"]:.1f} vs {m["ndi"]["max_alpha_deg"]:.1f} deg); "NDI-DO settles best, INDI worst"
-{_holds(order_settle)}.
+| claim | design plant | truth plant |
+|---|---|---|
+| NDI-DO reaches a larger alpha than NDI | {_holds(d_larger)} | {_holds(t_larger)} |
+| NDI-DO settles best, INDI worst | {_holds(d_settle)} | {_holds(t_settle)} |
 
-Why ours differs: on our database the inner elevons alone can hold the pitch balance only up
-to 101.5 deg (docs/model.md), so every law stops near 102 deg with the elevons at their limit;
-the paper's 86 deg for NDI says their NDI fell short of its authority, ours does not. The
-settling ordering is the paper's.
+With all surfaces our laws follow the 120 deg command on the design plant (the paper's NDI stopped at
+86 deg). On the truth plant the vanes' lag and lever arm (a first-order vane of 5/3 m distance constant at
+the apex, 56 ms at 30 m/s) matter most on this small, slow model: see the attribution below.
 
-{_figure(runs, out, "rig-aoa-pulse.png", "Tunnel-rig alpha pulse, inner elevons only")}
+{_figures_of(runs, out, "rig-aoa-pulse", "Pre-test simulation: rig alpha pulse, all surfaces")}
 """
-    report.add("Rig alpha pulse (Figs. 17, 23)", body)
+    report.add("Pre-test simulation: rig alpha pulse, all surfaces (Figs. 17, 18, 23)", body)
+
+
+def tunnel_section(report: Report, out: Path, monte_carlo: dict[str, dict]) -> None:
+    runs = _fly_both("tunnel-aoa-pulse", laws=("ndi", "ndi-do"))
+    figures = {plant: _alpha_figures(by_law) for plant, by_law in runs.items()}
+    report.figures["tunnel_aoa_pulse"] = figures
+    rows = "\n".join(
+        f"| {law} | {_fmt(figures['design'][law]['max_alpha_deg'])} ({_status(runs['design'][law])}) | "
+        f"{_fmt(figures['truth'][law]['max_alpha_deg'])} ({_status(runs['truth'][law])}) | "
+        f"{PAPER['tunnel_max_alpha_deg'][law]:.2f} |"
+        for law in ("ndi", "ndi-do")
+    )
+    mc_rows = "\n".join(
+        f"| {law} | {_failure_cell(monte_carlo.get(f'tunnel-aoa-pulse/{law}'))} |" for law in ("ndi", "ndi-do")
+    )
+    larger = {p: f["ndi-do"]["max_alpha_deg"] > f["ndi"]["max_alpha_deg"] for p, f in figures.items()}
+    body = f"""
+Paper Section 5.2.2, Fig. 20: the wind-tunnel test itself, the pulse flown on the inner elevons alone (the
+outer elevons and the rudders held at zero, as the test hardware allowed) with the test's sensors
+(`tunnel-aoa-pulse`: realistic vane, IMU and AHRS noise, seed 0). The paper: NDI reached 72.9 deg, NDI-DO
+99.19 deg. With the inner elevons alone the yaw axis has no surface: the middle loop flies the rates of the
+roll and pitch axes it can reach and leaves yaw as it is (docs/control-laws.md, "Axes without a surface").
+
+| law | max alpha, design plant | truth plant | paper |
+|---|---|---|---|
+{rows}
+
+Claim "NDI-DO reaches a larger alpha than NDI": design {_holds(larger["design"])}, truth {_holds(larger["truth"])}.
+
+The single runs above are one noise seed; the failure rate of the tunnel test on the truth plant, over a
+Monte Carlo campaign (plant, sensors drawn; the section below gives its settings):
+
+| law | failure rate (95% CI), truth plant |
+|---|---|
+{mc_rows}
+
+Why the tunnel pulse departs on our airframe: our database's static yaw moment is directionally unstable at
+every alpha (Cn_beta < 0: a tailless wing, docs/model.md), and below about 30 deg of alpha body roll no
+longer reaches sideslip (beta_dot = p sin(alpha) - r cos(alpha)), so on the way back down nothing holds the
+sideslip and the model yaws into the support's stops. The paper's model did not. A wingtip fin consistent
+with our rudders' side force would make the low-alpha airframe directionally stable; our database carries
+no such static contribution. We report the failure rather than add one after seeing it (a database revision
+from a sourced fin figure would be the honest fix).
+
+{_figures_of(runs, out, "tunnel-aoa-pulse", "Wind-tunnel test: inner elevons only, realistic sensors")}
+"""
+    report.add("Wind-tunnel test: inner elevons only (Fig. 20)", body)
+
+
+# --- sweeps -----------------------------------------------------------------------------------------------
 
 
 def aero_moment_section(report: Report, settings: Settings) -> None:
     from ndido_sim.sweeps import aero_moment_sweep, paper_line
 
     laws = ("ndi", "ndi-do")
-    sweeps = {law: aero_moment_sweep("cobra", law, 0.0, settings.aero_stop, settings.aero_step) for law in laws}
-    # Beyond the paper's range: where do our laws stop tracking at all?
+    sweeps = {
+        plant: {
+            law: aero_moment_sweep("cobra", law, 0.0, settings.aero_stop, settings.aero_step, plant=choice)
+            for law in laws
+        }
+        for plant, choice in PLANTS.items()
+    }
     extended = {
-        law: aero_moment_sweep("cobra", law, 0.0, settings.extended_stop, settings.extended_step) for law in laws
+        plant: {
+            law: aero_moment_sweep("cobra", law, 0.0, settings.extended_stop, settings.extended_step, plant=choice)
+            for law in laws
+        }
+        for plant, choice in PLANTS.items()
     }
     report.figures["aero_moment"] = sweeps
     report.figures["aero_moment_extended"] = extended
     rows = "\n".join(
-        f"| {law} | {sweeps[law]['summary']['text']} | {extended[law]['summary']['text']} | "
-        f"{paper_line(sweeps[law]['paper']).removeprefix('paper: ')} |"
+        f"| {law} | {plant} | {sweeps[plant][law]['summary']['text']} | {extended[plant][law]['summary']['text']} | "
+        f"{paper_line(sweeps[plant][law]['paper']).removeprefix('paper: ')} |"
         for law in laws
+        for plant in PLANTS
     )
     body = f"""
 Paper Section 4.2, Figs. 14-16: the Cobra flown with the plant's inherent aerodynamic moments
 x (1 + Delta) (`ndido-sim sweep aero-moment`: coarse step {100 * settings.aero_step:g}% to
 {100 * settings.aero_stop:g}%, then {100 * settings.extended_step:g}% to {100 * settings.extended_stop:g}%,
 boundaries bisected to 0.5%). "Tracks" means no divergence and a pitch-rate RMSE within 25% of
-the nominal run's (`ndido_sim/sweeps.py` gives the reasons for that bound).
+the nominal run's on the same plant (`ndido_sim/sweeps.py` gives the reasons for that bound).
 
-| law | ours, paper's range | ours, extended | paper |
-|---|---|---|---|
+| law | plant | ours, paper's range | ours, extended | paper |
+|---|---|---|---|---|
 {rows}
 
-Claim "NDI-DO tolerates a much larger moment error than NDI": compare the margins above. On our
-plant neither law loses the Cobra anywhere near the paper's 4% (NDI) or 41% (NDI-DO): the
-controller's model is exact but for this one perturbation, and a rate loop with a 10 rad/s
-bandwidth rides through a moment error of that size; the paper's NDI lost the Cobra at 5%,
-which suggests model errors in their simulation beyond the one they injected.
+Claim "NDI-DO tolerates a much larger moment error than NDI": compare the margins above. A rate loop with a
+10 rad/s bandwidth rides through moment errors far larger than the paper's 4% (NDI) or 41% (NDI-DO) on
+either of our plants; the paper's NDI lost the Cobra at 5%, which suggests model errors in their simulation
+beyond the one they injected.
 """
     report.add("Aerodynamic-moment margin (Figs. 14-16)", body)
 
@@ -271,60 +404,178 @@ which suggests model errors in their simulation beyond the one they injected.
 def table_3_section(report: Report, settings: Settings) -> None:
     from ndido_sim.sweeps import mass_inertia_sweep
 
-    sweeps = {law: mass_inertia_sweep("rig-aoa-pulse", law, 0.0, 0.8, settings.mass_step) for law in ("ndi", "ndi-do")}
+    sweeps = {
+        plant: {
+            law: mass_inertia_sweep("rig-aoa-pulse", law, 0.0, 0.8, settings.mass_step, plant=choice)
+            for law in ("ndi", "ndi-do")
+        }
+        for plant, choice in PLANTS.items()
+    }
     report.figures["table_3"] = sweeps
-    lines = ["| delta | NDI ours | NDI paper | NDI-DO ours | NDI-DO paper |", "|---|---|---|---|---|"]
-    for p_ndi, p_do in zip(sweeps["ndi"]["points"], sweeps["ndi-do"]["points"], strict=True):
-        lines.append(
-            f"| {100 * p_ndi['delta']:.0f}% | {p_ndi['settling_rmse_alpha_deg']:.2f} | "
-            f"{_fmt(p_ndi.get('paper_settling_rmse_alpha_deg'))} | {p_do['settling_rmse_alpha_deg']:.2f} | "
-            f"{_fmt(p_do.get('paper_settling_rmse_alpha_deg'))} |"
+    lines = [
+        "| delta | NDI design | NDI truth | NDI paper | NDI-DO design | NDI-DO truth | NDI-DO paper |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    points = {plant: {law: s["points"] for law, s in by_law.items()} for plant, by_law in sweeps.items()}
+    for k, p_ndi in enumerate(points["design"]["ndi"]):
+        cells = [
+            _fmt(points["design"]["ndi"][k]["settling_rmse_alpha_deg"]),
+            _fmt(points["truth"]["ndi"][k]["settling_rmse_alpha_deg"]),
+            _fmt(p_ndi.get("paper_settling_rmse_alpha_deg")),
+            _fmt(points["design"]["ndi-do"][k]["settling_rmse_alpha_deg"]),
+            _fmt(points["truth"]["ndi-do"][k]["settling_rmse_alpha_deg"]),
+            _fmt(points["design"]["ndi-do"][k].get("paper_settling_rmse_alpha_deg")),
+        ]
+        lines.append(f"| {100 * p_ndi['delta']:.0f}% | {' | '.join(cells)} |")
+
+    def better(plant: str) -> bool:
+        pairs = zip(points[plant]["ndi"], points[plant]["ndi-do"], strict=True)
+        return all(
+            (a["settling_rmse_alpha_deg"] or math.inf) >= (b["settling_rmse_alpha_deg"] or math.inf) for a, b in pairs
         )
-    ours_better = all(
-        a["settling_rmse_alpha_deg"] >= b["settling_rmse_alpha_deg"]
-        for a, b in zip(sweeps["ndi"]["points"], sweeps["ndi-do"]["points"], strict=True)
-    )
+
     body = f"""
-Paper Section 6, Table 3: settling-phase alpha RMSE (9-15 s) with the plant's mass and all
-inertias x (1 + delta), on the alpha-command task (`rig-aoa-pulse`; `ndido-sim sweep mass-inertia`).
+Paper Section 6, Table 3: settling-phase alpha RMSE (9-15 s) with the plant's mass and all inertias
+x (1 + delta), on the pre-test simulation's alpha pulse (`rig-aoa-pulse`, all surfaces; `ndido-sim sweep
+mass-inertia`).
 
 {chr(10).join(lines)}
 
-Claim "NDI-DO keeps the settling RMSE below NDI's at every delta": {_holds(ours_better)}.
+Claim "NDI-DO keeps the settling RMSE below NDI's at every delta": design {_holds(better("design"))}, truth
+{_holds(better("truth"))}.
 """
     report.add("Table 3: mass and inertia", body)
 
 
-def _fmt(value) -> str:
-    return f"{value:.2f}" if isinstance(value, int | float) else "-"
+# --- what each truth effect does ----------------------------------------------------------------------------
 
 
-def monte_carlo_section(report: Report, settings: Settings, executor: Executor | None) -> None:
-    from ndido_sim.montecarlo import make_executor, run_campaign
+def _failure_cell(summary: dict | None) -> str:
+    if summary is None:
+        return "-"
+    lo, hi = summary["failure_rate_ci95"]
+    return f"{100 * summary['failure_rate']:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}%, {summary['runs']} runs)"
+
+
+def _campaign(scenario: str, law: str, runs: int, seed: int, executor: Executor, plant: PlantChoice) -> dict:
+    from ndido_sim.montecarlo import run_campaign
+
+    return run_campaign(scenario, law, runs, seed, executor, None, False, False, plant=plant).to_dict()
+
+
+def _with_executor(executor: Executor | None, work: Callable[[Executor], None]) -> None:
+    from ndido_sim.montecarlo import make_executor
 
     own = executor is None
     executor = executor or make_executor("local", None)
     try:
-        summaries = {
-            (scenario, law): run_campaign(
-                scenario, law, settings.monte_carlo_runs, settings.seed, executor, None, False, False
-            ).to_dict()
-            for scenario in ("cobra", "rig-aoa-pulse")
-            for law in ("ndi", "ndi-do")
-        }
+        work(executor)
     finally:
         if own:
             executor.shutdown()
-    report.figures["monte_carlo"] = {f"{s}/{law}": v for (s, law), v in summaries.items()}
+
+
+def attribution_section(report: Report, settings: Settings, executor: Executor | None) -> None:
+    """Each truth effect alone on the design plant: the Cobra (one flight) and the tunnel pulse (a campaign)."""
+    cobra = load_scenario("cobra")
+    cases: dict[str, PlantChoice] = {"design (none)": DESIGN_PLANT}
+    for name in ATTRIBUTION_SCENARIOS:
+        vehicle = load_vehicle(load_scenario(name).vehicle)
+        for effect in sorted(vehicle.truth.enabled()):
+            cases.setdefault(effect, PlantChoice("truth", frozenset({effect})))
+    cases["truth (all)"] = TRUTH_PLANT
+    figures: dict[str, dict] = {}
+
+    def work(pool: Executor) -> None:
+        scale_model = load_vehicle("scale-model").truth.enabled()
+        full_scale = load_vehicle("full-scale").truth.enabled()
+        for label, choice in cases.items():
+            row: dict = {}
+            if choice.effects is None or choice.effects <= full_scale:
+                flown = {law: run_scenario(cobra, law, **choice.options()) for law in ("ndi", "ndi-do")}
+                row["cobra"] = {
+                    law: {"rmse_q_deg_s": metrics(r)["rmse_q_deg_s"], "peak_q_deg_s": pull_up_peak(r)}
+                    for law, r in flown.items()
+                }
+            if choice.effects is None or choice.effects <= scale_model:
+                row["tunnel"] = {
+                    law: _campaign("tunnel-aoa-pulse", law, settings.attribution_runs, settings.seed, pool, choice)
+                    for law in ("ndi", "ndi-do")
+                }
+            figures[label] = row
+
+    _with_executor(executor, work)
+    report.figures["attribution"] = {
+        label: {
+            k: (
+                v
+                if k == "cobra"
+                else {
+                    law: {"failure_rate": s["failure_rate"], "failure_rate_ci95": s["failure_rate_ci95"]}
+                    for law, s in v.items()
+                }
+            )
+            for k, v in row.items()
+        }
+        for label, row in figures.items()
+    }
+    lines = [
+        "| effect alone | Cobra q RMSE NDI / NDI-DO (deg/s) | NDI-DO vs NDI | Cobra peak q NDI / NDI-DO | "
+        "tunnel pulse failure NDI | tunnel pulse failure NDI-DO |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, row in figures.items():
+        c = row.get("cobra")
+        if c is None:
+            cobra_cells = "- | - | -"
+        else:
+            change = c["ndi-do"]["rmse_q_deg_s"] / c["ndi"]["rmse_q_deg_s"] - 1.0
+            cobra_cells = (
+                f"{c['ndi']['rmse_q_deg_s']:.2f} / {c['ndi-do']['rmse_q_deg_s']:.2f} | {_pct(change)} | "
+                f"{c['ndi']['peak_q_deg_s']:.1f} / {c['ndi-do']['peak_q_deg_s']:.1f}"
+            )
+        tunnel = row.get("tunnel", {})
+        lines.append(
+            f"| {label} | {cobra_cells} | {_failure_cell(tunnel.get('ndi'))} | {_failure_cell(tunnel.get('ndi-do'))} |"
+        )
+    body = f"""
+Each truth effect flown alone on top of the design model (`--effects NAME`), beside the design plant (no
+effect) and the whole truth model: the Cobra (rates mode, perfect sensors, one flight) and the tunnel test's
+pulse (inner elevons only, realistic sensors; the failure rate of a {settings.attribution_runs}-run campaign,
+seed {settings.seed}, with the Monte Carlo's draws of the plant). An effect a vehicle's file leaves off, or
+that it does not have (the full-scale vehicle has no servo model beyond the design's and no tunnel), shows
+"-". The figures of each effect and their sources: docs/model.md, "Truth against design".
+
+{chr(10).join(lines)}
+"""
+    report.add("What each truth effect does (attribution)", body)
+
+
+# --- Monte Carlo ----------------------------------------------------------------------------------------------
+
+
+def monte_carlo_section(report: Report, settings: Settings, executor: Executor | None) -> dict[str, dict]:
+    summaries: dict[str, dict] = {}
+
+    def work(pool: Executor) -> None:
+        for scenario in MONTE_CARLO_SCENARIOS:
+            for law in ("ndi", "ndi-do"):
+                summaries[f"{scenario}/{law}"] = _campaign(
+                    scenario, law, settings.monte_carlo_runs, settings.seed, pool, TRUTH_PLANT
+                )
+
+    _with_executor(executor, work)
+    report.figures["monte_carlo"] = summaries
     lines = [
         "| scenario | law | runs | failure rate (95% CI) | failure reasons | primary RMSE p50 / p95 "
         "| max abs(beta) p50 / p95 (deg) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for (scenario, law), s in summaries.items():
+    for key, s in summaries.items():
+        scenario, law = key.split("/")
         lo, hi = s["failure_rate_ci95"]
-        key = "rmse_q_deg_s" if scenario == "cobra" else "rmse_alpha_deg"
-        pct, beta = s["percentiles"].get(key, {}), s["percentiles"].get("max_abs_beta_deg", {})
+        metric = "rmse_q_deg_s" if scenario == "cobra" else "rmse_alpha_deg"
+        pct, beta = s["percentiles"].get(metric, {}), s["percentiles"].get("max_abs_beta_deg", {})
         reasons = ", ".join(f"{n} {r}" for r, n in s["divergence_reasons"].items()) or "-"
         lines.append(
             f"| {scenario} | {law} | {s['runs']} | {100 * s['failure_rate']:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}%) | "
@@ -332,23 +583,22 @@ def monte_carlo_section(report: Report, settings: Settings, executor: Executor |
             f"{_fmt(beta.get('p95'))} |"
         )
     body = f"""
-Beyond the paper: {settings.monte_carlo_runs} runs per law with the plant's moments, mass and
+Beyond the paper: {settings.monte_carlo_runs} runs per law on the truth plant, with the plant's moments, mass and
 inertia, CG, actuator lag, turbulence and sensor noise drawn at random (seed {settings.seed};
-`ndido-sim montecarlo --help` and docs/model.md list the distributions; each run replays from its
-seed with `--replay`). Realistic sensors throughout (Section 5.2.1 bands).
+`ndido-sim montecarlo --help` and docs/model.md list the distributions; each run replays from its seed with
+`--replay`). Realistic sensors throughout (Section 5.2.1 bands).
 
 {chr(10).join(lines)}
 
-What the campaigns show that the single runs above cannot: the rates-mode Cobra commands no
-sideslip, and with sensor noise breaking the symmetry our directionally unstable airframe
-(Cn_beta < 0, docs/model.md) can yaw off while post-stall without tripping a divergence check
-(the max-beta column). On the rig with the inner elevons alone there is no yaw authority at all
-(the inner elevons have none), so once noise breaks the symmetry the model diverges in yaw after
-the pulse and strikes the support's yaw stops; the paper's tunnel model did not, which suggests a
-yaw-stable support or a less unstable airframe than our database's. The single runs above fly
-perfect sensors, where the symmetric model never leaves the plane of symmetry.
+The rates-mode Cobra commands no sideslip, and with sensor noise breaking the symmetry our directionally
+unstable airframe (Cn_beta < 0, docs/model.md) can yaw off while post-stall without tripping a divergence
+check (the max-beta column).
 """
-    report.add("Monte Carlo (beyond the paper)", body)
+    report.add("Monte Carlo on the truth plant (beyond the paper)", body)
+    return summaries
+
+
+# --- the whole report -----------------------------------------------------------------------------------------
 
 
 def _version() -> str:
@@ -373,16 +623,21 @@ def header(settings: Settings) -> str:
 Generated by `ndido-sim reproduce{" --quick" if settings.quick else ""}` from {_version()} on
 {dt.date.today().isoformat()}, Python {platform.python_version()}. Do not edit by hand: regenerate.
 
-- **Model**: `docs/model.md` (our aerodynamic database from public figures, not the paper's);
-  full-scale vehicle for the 6-DOF maneuvers, the Table 1 scale model on the 3-DOF rig.
-- **Controller**: `docs/control-laws.md`, Table 2 gains; its onboard model is the nominal plant.
-- **Sensors**: perfect for the comparisons of the paper's items (clean comparisons), realistic
-  (Section 5.2.1 bands, seeded) in the Monte Carlo campaigns. Integration: RK4 at 1 ms, control at 100 Hz.
+- **Plants**: every claim is flown on two. The **design plant** is the model the controller carries and
+  inverts (static tables, first-order actuators at their commands, still air, sensors that report the
+  state when sampled): the paper's own simulation setting. The **truth plant** adds what a real vehicle has
+  and the law does not know, each effect with its source (`docs/model.md`, "Truth against design"):
+  Goman-Khrabrov unsteady aerodynamics, servo dynamics and deadband (scale model), the IMU's anti-alias
+  filter, vane lag and lever arm, AHRS latency, a computation delay and, on the rig, tunnel unsteadiness.
+- **Model**: our aerodynamic database from public figures, not the paper's; full-scale vehicle for the
+  6-DOF maneuvers, the Table 1 scale model on the 3-DOF rig.
+- **Controller**: `docs/control-laws.md`, Table 2 gains.
+- **Sensors**: perfect for the paper's simulation items, realistic (Section 5.2.1 bands, seeded) for the
+  tunnel test and the Monte Carlo campaigns. Integration: RK4 at 1 ms, control at 100 Hz.
 - **Seeds**: Monte Carlo campaign seed {settings.seed}.
 
-Each item gives the paper's figure, ours, and whether the paper's qualitative claim holds here.
-Where ours differs, the likely reason is that our database and our onboard model are not theirs;
-nothing in the plant or the metrics is tuned to match.
+Each item gives the paper's figure beside ours on each plant, and whether the paper's qualitative claim
+holds on each. Nothing in either plant, the gains or the metrics is tuned to match.
 """
 
 
@@ -391,17 +646,22 @@ def reproduce(out: Path, quick: bool = False, executor: Executor | None = None) 
     settings = Settings.make(quick)
     out.mkdir(parents=True, exist_ok=True)
     report = Report()
+    campaigns: dict[str, dict] = {}
     steps = (
         ("Cobra", lambda: cobra_section(report, out)),
         ("Split-S", lambda: split_s_section(report, out)),
-        ("rig alpha pulse", lambda: rig_section(report, out)),
+        ("pre-test rig pulse", lambda: pretest_section(report, out)),
+        ("Monte Carlo", lambda: campaigns.update(monte_carlo_section(report, settings, executor))),
+        ("tunnel test", lambda: tunnel_section(report, out, campaigns)),
         ("aero-moment sweeps", lambda: aero_moment_section(report, settings)),
         ("Table 3 sweeps", lambda: table_3_section(report, settings)),
-        ("Monte Carlo", lambda: monte_carlo_section(report, settings, executor)),
+        ("attribution", lambda: attribution_section(report, settings, executor)),
     )
     for i, (name, step) in enumerate(steps, 1):
         print(f"[{i}/{len(steps)}] {name}...", file=sys.stderr)
         step()
+    monte_carlo = report.sections.pop(3)  # flown early for the tunnel section's rates, printed last
+    report.sections.append(monte_carlo)
     (out / "README.md").write_text(header(settings) + "\n" + "\n".join(report.sections))
     return report
 
@@ -410,7 +670,10 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "reproduce",
         help="regenerate the paper comparison report (docs/results)",
-        description="Fly every study we can set beside the paper's and write OUT/README.md with its figures.",
+        description=(
+            "Fly every study we can set beside the paper's, on the design and the truth plant, and write "
+            "OUT/README.md with its figures (about ten minutes on 2 cores; --quick checks the pipeline)."
+        ),
     )
     parser.add_argument("--out", default="docs/results", help="output folder (default docs/results)")
     parser.add_argument("--quick", action="store_true", help="coarse steps and few runs: checks the pipeline")

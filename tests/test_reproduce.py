@@ -11,10 +11,12 @@ from ndido_sim.reproduce import reproduce
 SECTIONS = (
     "## Cobra (Figs. 6, 7, 8)",
     "## Split-S (Figs. 10-12)",
-    "## Rig alpha pulse (Figs. 17, 23)",
+    "## Pre-test simulation: rig alpha pulse, all surfaces (Figs. 17, 18, 23)",
+    "## Wind-tunnel test: inner elevons only (Fig. 20)",
     "## Aerodynamic-moment margin (Figs. 14-16)",
     "## Table 3: mass and inertia",
-    "## Monte Carlo (beyond the paper)",
+    "## What each truth effect does (attribution)",
+    "## Monte Carlo on the truth plant (beyond the paper)",
 )
 
 
@@ -31,26 +33,29 @@ def quick_report(tmp_path_factory):
 def test_report_has_every_section_with_the_papers_figures(quick_report):
     out, _ = quick_report
     text = (out / "README.md").read_text()
-    for section in SECTIONS:
-        assert section in text
-    for paper_figure in ("77.2%", "59 / 44", "47.5%", "86.26", "109.28", "94.90", "0.54", "4.45"):
+    assert [text.index(s) for s in SECTIONS] == sorted(text.index(s) for s in SECTIONS)  # all there, in order
+    for paper_figure in ("77.2%", "59 / 44", "47.5%", "86.26", "109.28", "94.90", "72.90", "99.19", "0.54", "4.45"):
         assert paper_figure in text
     assert "ndido 0.1.0" in text  # the software version it was generated with
     assert "holds**" in text  # each claim is judged
+    assert "| design plant | truth plant | paper |" in text  # a column per plant beside the paper's
 
 
 def test_report_writes_its_figures(quick_report):
     out, _ = quick_report
-    for name in ("cobra.png", "cobra-moments-plus-30pct.png", "split-s.png", "rig-aoa-pulse.png"):
-        data = (out / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n"
-        assert f"]({name})" in (out / "README.md").read_text()
+    for stem in ("cobra", "split-s", "rig-aoa-pulse", "tunnel-aoa-pulse"):
+        for plant in ("design", "truth"):
+            name = f"{stem}-{plant}.png"
+            assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+            assert f"]({name})" in (out / "README.md").read_text()
 
 
 def test_report_figures_are_structured(quick_report):
     _, report = quick_report
-    assert set(report.figures["rig_aoa_pulse"]) == {"ndi", "ndi-do", "indi"}
-    cobra = report.figures["cobra"]["nominal plant"]
-    assert cobra["rmse_q_deg_s"]["ndi"] > 0.0
-    assert len(report.figures["table_3"]["ndi"]["points"]) == 3  # delta 0, 0.4, 0.8 in the quick pass
-    assert report.figures["monte_carlo"]["cobra/ndi-do"]["runs"] == 4
+    assert set(report.figures["rig_aoa_pulse"]["truth"]) == {"ndi", "ndi-do", "indi"}
+    assert report.figures["cobra"]["design"]["nominal"]["rmse_q_deg_s"]["ndi"] > 0.0
+    assert len(report.figures["table_3"]["truth"]["ndi"]["points"]) == 3  # delta 0, 0.4, 0.8 in the quick pass
+    assert report.figures["monte_carlo"]["tunnel-aoa-pulse/ndi-do"]["runs"] == 4
+    attribution = report.figures["attribution"]
+    assert {"design (none)", "truth (all)", "vanes", "actuators"} <= set(attribution)
+    assert "cobra" not in attribution["actuators"]  # the full-scale vehicle has no servo effect of its own
