@@ -27,7 +27,8 @@ demo: $(STAMP)
 	$(BIN)/python -m gcs.demo --maneuver $(MANEUVER) --law $(LAW) --speed $(SPEED) $(ARGS)
 
 ## sim-demo: the in-process simulator: trims (open-loop modes), the Cobra under every law (nominal and +30%
-##           aerodynamic moments) and the tunnel alpha pulse, figures in runs/sim-demo/
+##           aerodynamic moments, on the truth plant and the design model), the rig's pre-test alpha pulse
+##           and the tunnel test, figures in runs/sim-demo/
 sim-demo: $(STAMP)
 	$(BIN)/ndido-sim trim --vehicle full-scale --speed 200 --altitude 3000
 	@echo
@@ -40,7 +41,12 @@ sim-demo: $(STAMP)
 	@echo
 	$(BIN)/ndido-sim run rig-aoa-pulse --law ndi-do --plot runs/sim-demo/rig-aoa-pulse.png --csv runs/sim-demo/rig-aoa-pulse.csv
 	@echo
-	@echo "Figures and a time history: runs/sim-demo/ (cobra.png, cobra-moments-plus-30pct.png, rig-aoa-pulse.png/.csv)"
+	$(BIN)/ndido-sim compare tunnel-aoa-pulse --laws ndi,ndi-do,indi --plot runs/sim-demo/tunnel-aoa-pulse.png
+	@echo
+	$(BIN)/ndido-sim compare cobra --laws ndi,ndi-do --plant design --plot runs/sim-demo/cobra-design-plant.png
+	@echo
+	@echo "Figures and a time history: runs/sim-demo/ (cobra.png, cobra-moments-plus-30pct.png, rig-aoa-pulse.png/.csv,"
+	@echo "tunnel-aoa-pulse.png, cobra-design-plant.png: the truth plant, and the design model for comparison)"
 
 ## test: lint, format check, then the whole test suite
 test: $(STAMP)

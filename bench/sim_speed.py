@@ -1,19 +1,22 @@
-"""Simulation speed benchmark: how much faster than real time the open-loop plant runs, next to JSBSim.
+"""Simulation speed benchmark: how much faster than real time our plant runs, open and closed loop, next to JSBSim.
 
 It times our numba-compiled open-loop simulator flying the full-scale vehicle from its level trim (200 m/s,
-3000 m) for 30 simulated seconds at 1 ms RK4 steps with commands zero-order-held at 100 Hz, after an untimed
-warm-up run that absorbs the one-off numba compile (reported separately), and JSBSim 1.3's bundled F-16 script
-(scripts/f16_test.xml, at the script's own 120 Hz rate) for the same simulated time, both on one CPU, several
-times each. It reports real-time factors (simulated seconds per wall second, best and median), microseconds per
-integration step, integration rates and the ratio ours/JSBSim. It is a benchmark: it prints figures and ratios
-and never passes or fails. Run it with `make bench` or `.venv/bin/python bench/sim_speed.py` (add `--json` for one
-machine-readable object, `--help` for the options).
+3000 m), and the whole closed loop of `ndido-sim run cobra --law ndi-do` (sensors, controller at 100 Hz), each
+on the design plant (the model the autopilot carries) and on the truth plant (every effect the vehicle file
+enables: docs/model.md, "Truth against design"), for 30 simulated seconds at 1 ms RK4 steps with commands
+zero-order-held at 100 Hz, after an untimed warm-up run that absorbs the one-off numba compile (reported
+separately); and JSBSim 1.3's bundled F-16 script (scripts/f16_test.xml, at the script's own 120 Hz rate) for the
+same simulated time; all on one CPU, several times each. It reports real-time factors (simulated seconds per wall
+second, best and median), microseconds per integration step, integration rates and the ratios ours/JSBSim. It is
+a benchmark: it prints figures and ratios and never passes or fails. Run it with `make bench` or
+`.venv/bin/python bench/sim_speed.py` (add `--json` for one machine-readable object, `--help` for the options).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import gc
 import json
 import os
@@ -156,8 +159,9 @@ def steps_per_sample(step_s: float) -> int:
     return n
 
 
-def open_loop_case(step_s: float, vehicle_name: str = "full-scale") -> Case:
-    """Our simulate_open_loop from level trim, trim commands zero-order-held at 100 Hz."""
+def open_loop_case(step_s: float, plant: str, vehicle_name: str = "full-scale") -> Case:
+    """Our simulate_open_loop from level trim, trim commands zero-order-held at 100 Hz, flying `plant`
+    ("design": the model the autopilot carries; "truth": every effect the vehicle file enables)."""
     import numpy as np
 
     from sitl_plant.aero.aero_database import load_aero_database
@@ -169,7 +173,7 @@ def open_loop_case(step_s: float, vehicle_name: str = "full-scale") -> Case:
     vehicle = load_vehicle(vehicle_name)
     trim = trim_level_flight(vehicle, TRIM_SPEED_M_S, TRIM_ALTITUDE_M)
     tables = load_aero_database().as_tuple()
-    P = vehicle.parameters()
+    P = vehicle.with_plant(plant).parameters()
     per_sample = steps_per_sample(step_s)
 
     def prepare(sim_seconds: float) -> Runner:
@@ -193,17 +197,18 @@ def open_loop_case(step_s: float, vehicle_name: str = "full-scale") -> Case:
         return f"{how} ({stats.cache_path})"
 
     description = (
-        f"ours: {vehicle_name} open loop from trim ({TRIM_SPEED_M_S:g} m/s, {TRIM_ALTITUDE_M:g} m), "
-        f"RK4 {1e3 * step_s:g} ms, commands held at {1 / CONTROL_PERIOD_S:g} Hz"
+        f"ours: {vehicle_name} {plant} plant, open loop from trim ({TRIM_SPEED_M_S:g} m/s, "
+        f"{TRIM_ALTITUDE_M:g} m), RK4 {1e3 * step_s:g} ms, commands held at {1 / CONTROL_PERIOD_S:g} Hz"
     )
-    return Case("ours-open-loop", description, prepare, warmup_note)
+    return Case(f"ours-open-{plant}", description, prepare, warmup_note)
 
 
 # --- case: our closed loop (plant + sensors + NDI-DO controller) -----------------------------------------------
 
 
-def closed_loop_case(step_s: float, scenario_name: str = "cobra", law: str = "ndi-do") -> Case:
-    """`ndido-sim run cobra --law ndi-do`: the compiled closed loop, controller at 100 Hz, RK4 at step_s."""
+def closed_loop_case(step_s: float, plant: str, scenario_name: str = "cobra", law: str = "ndi-do") -> Case:
+    """`ndido-sim run cobra --law ndi-do --plant PLANT`: the compiled closed loop, controller at 100 Hz,
+    RK4 at step_s."""
     from autopilot.scenario import load_scenario
     from ndido_sim.run import prepare_flight
 
@@ -211,7 +216,7 @@ def closed_loop_case(step_s: float, scenario_name: str = "cobra", law: str = "nd
     steps_per_sample(step_s)
 
     def prepare(sim_seconds: float) -> Runner:
-        flight = prepare_flight(scenario, law, step_s=step_s)
+        flight = prepare_flight(scenario, law, step_s=step_s, plant=plant)
         n = max(1, min(round(sim_seconds / CONTROL_PERIOD_S), flight.setpoints.shape[0]))
         flight.setpoints = flight.setpoints[:n]
 
@@ -224,10 +229,10 @@ def closed_loop_case(step_s: float, scenario_name: str = "cobra", law: str = "nd
         return run
 
     description = (
-        f"ours: ndido-sim run {scenario_name} --law {law} (full closed loop, sensors, controller at "
-        f"{1 / CONTROL_PERIOD_S:g} Hz), RK4 {1e3 * step_s:g} ms"
+        f"ours: ndido-sim run {scenario_name} --law {law} --plant {plant} (full closed loop, sensors, "
+        f"controller at {1 / CONTROL_PERIOD_S:g} Hz), RK4 {1e3 * step_s:g} ms"
     )
-    return Case(f"ours-{scenario_name}-{law}", description, prepare, lambda: "numba compile or cache load")
+    return Case(f"ours-{scenario_name}-{plant}", description, prepare, lambda: "numba compile or cache load")
 
 
 # --- case: JSBSim's bundled F-16 script ----------------------------------------------------------------------
@@ -304,12 +309,12 @@ def ratios(results: list[SpeedResult], reference: str = REFERENCE_CASE) -> dict[
 
 def format_table(results: list[SpeedResult], cpu: int | None) -> str:
     """A plain-text table of the figures, the ratios and the warm-up costs."""
-    head = f"{'case':<16} {'step':>9} {'rate':>8} {'steps':>7} {'sim':>6} {'RT best':>8} {'RT med':>8}"
+    head = f"{'case':<19} {'step':>9} {'rate':>8} {'steps':>7} {'sim':>6} {'RT best':>8} {'RT med':>8}"
     head += f" {'us/step best':>12} {'us/step med':>11}"
     lines = [head, "-" * len(head)]
     for r in results:
         lines.append(
-            f"{r.name:<16} {1e3 * r.step_s:>6.3f} ms {r.rate_hz:>5.0f} Hz {r.steps:>7d} {r.sim_seconds:>4.1f} s"
+            f"{r.name:<19} {1e3 * r.step_s:>6.3f} ms {r.rate_hz:>5.0f} Hz {r.steps:>7d} {r.sim_seconds:>4.1f} s"
             f" {r.rt_best:>7.0f}x {r.rt_median:>7.0f}x {r.us_per_step_best:>12.2f} {r.us_per_step_median:>11.2f}"
         )
     lines.append("")
@@ -375,10 +380,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run_cases(args: argparse.Namespace) -> list[SpeedResult]:
+    from sitl_plant.aircraft.truth import PLANTS  # lazily: after --cold-compile has chosen the numba cache
+
     step_s = args.step_ms / 1e3
     builders: list[Callable[[], Case]] = [
-        lambda: open_loop_case(step_s),
-        lambda: closed_loop_case(step_s),
+        *(functools.partial(open_loop_case, step_s, plant) for plant in PLANTS),
+        *(functools.partial(closed_loop_case, step_s, plant) for plant in PLANTS),
         jsbsim_f16_case,
     ]
     return [measure(build, args.duration, args.repeats) for build in builders]

@@ -816,7 +816,7 @@ def test_maneuver_upload_and_start_flies_the_rates_scenario(sitl: Sitl) -> None:
     assert np.all(np.abs(np.degrees(q[(t > 1.0) & (t < 1.5)]) - 10.0) < 1.5)
     assert np.all(np.abs(np.degrees(q[(t > 2.0) & (t < 2.5)]) + 10.0) < 1.5)
     # The very controller_step of ndido-sim: the same run in-process agrees to float32 rounding.
-    sim = run_scenario(parse_scenario(Q_DOUBLET), law="ndi-do")
+    sim = run_scenario(parse_scenario(Q_DOUBLET), law="ndi-do", plant="design")  # FakePlant flies the design model
     assert np.max(np.abs(states_flown[:301, X_RATE : X_RATE + 3] - sim.states[:, X_RATE : X_RATE + 3])) < 1e-4
 
 
@@ -1042,7 +1042,7 @@ def test_lockstep_cobra_matches_ndido_sim(tmp_path: Path) -> None:
     finally:
         rc, _ = rig.stop()
     assert rc == 0
-    sim = run_scenario(load_scenario("cobra"), law="ndi-do")
+    sim = run_scenario(load_scenario("cobra"), law="ndi-do", plant="design")  # as FakePlant flies it
     n = sim.states.shape[0]
     assert flown.shape[0] >= n
     rates = np.abs(flown[:n, X_RATE : X_RATE + 3] - sim.states[:, X_RATE : X_RATE + 3])

@@ -58,7 +58,10 @@ class GcsRunner:
 def gcs(tmp_path_factory) -> GcsRunner:
     work = tmp_path_factory.mktemp("gcs")
     port = free_udp_port()
-    launcher = Launcher(port, work / "sitl")
+    # The design plant: the GCS scores what the vehicle measured, and with perfect sensors on the design plant
+    # that is the true state ndido-sim scores, so the two sets of metrics can be compared to the float32 of the
+    # wire (on the truth plant the vanes' and the IMU's dynamics sit between them; test_sitl_end_to_end flies it).
+    launcher = Launcher(port, work / "sitl", extra=("--plant", "design"))
     try:
         launcher.wait_started()
         runner = GcsRunner(port, work)
@@ -181,7 +184,7 @@ def test_cobra_maneuver_metrics_tlog_and_recording(gcs: GcsRunner, tmp_path: Pat
 
     rrd, tlog = tmp_path / "cobra.rrd", tmp_path / "cobra.tlog"
     report = gcs.json("maneuver", "cobra", "--law", "ndi-do", "--no-progress", rerun=f"save:{rrd}", tlog=tlog)
-    sim = run_scenario(load_scenario("cobra"), "ndi-do", sensors="perfect")
+    sim = run_scenario(load_scenario("cobra"), "ndi-do", sensors="perfect", plant="design")
     expected = metrics(sim)
 
     # The document has ndido-sim run --json's keys, metrics included.

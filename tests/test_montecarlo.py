@@ -142,7 +142,10 @@ def test_campaign_file_holds_the_summarised_records(campaign):
     worst = document["worst_runs"]
     assert len(worst) == 5
     assert worst[0]["diverged"] or worst[0]["rmse_q_deg_s"] == max(flown)
-    assert worst[0]["replay"] == f"ndido-sim montecarlo --scenario cobra --law ndi-do --replay 7:{worst[0]['index']}"
+    assert (
+        worst[0]["replay"]
+        == f"ndido-sim montecarlo --scenario cobra --law ndi-do --plant truth --replay 7:{worst[0]['index']}"
+    )
     assert json.loads(json.dumps(document, allow_nan=False)) == document
 
 

@@ -175,7 +175,8 @@ def sitl(tmp_path: Path):
 
 def test_cobra_through_ndido_sitl_matches_ndido_sim(sitl) -> None:
     from autopilot.scenario import load_scenario
-    from ndido_sim.run import T_Q, run_scenario
+    from ndido_sim.run import run_scenario
+    from sitl_plant.sensors import S_GYRO
 
     gcs, _ = sitl
     ack = gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 10_000)
@@ -217,29 +218,32 @@ def test_cobra_through_ndido_sitl_matches_ndido_sim(sitl) -> None:
     # it needs many of them, not all.
     assert coverage > 0.5, f"only {coverage:.1%} of the periods' ATTITUDE arrived"
 
-    # Which sample ATTITUDE carries (the sensor the period's controller read = the state at its
-    # start) is found, not assumed: the best of three alignments with ndido-sim's truth.
-    truth_q = sim.truth[:, T_Q]
+    # ATTITUDE carries the gyro the period's controller read (on the truth plant, through the IMU's
+    # anti-alias filter), i.e. ndido-sim's sensor row of that period; which row is found, not assumed:
+    # the best of three alignments. Row n (after the last period) was never read.
+    seen_q = np.full(n + 1, np.nan)
+    seen_q[:n] = sim.sensors[:, S_GYRO + 1]
     diffs = {}
     for shift in (-1, 0, 1):
         idx = np.arange(n + 1) + shift
-        ok = have & (idx >= 0) & (idx < truth_q.shape[0])
-        diffs[shift] = float(np.max(np.abs(q_sitl[ok] - truth_q[idx[ok]])))
+        ok = have & (idx >= 0) & (idx <= n)
+        ok[ok] &= np.isfinite(seen_q[idx[ok]])
+        diffs[shift] = float(np.max(np.abs(q_sitl[ok] - seen_q[idx[ok]])))
     shift = min(diffs, key=diffs.get)
     assert diffs[shift] < 1e-3, diffs  # rad/s: the same flight, to float32 rounding
 
-    # Pitch-rate RMSE against the command, ndido-sim's way (the state at the end of each period
-    # against that period's command), from the streamed samples and from ndido-sim's truth.
-    q_cmd = sim.setpoints[:, 1]
-    q_flown = np.full(truth_q.shape[0], np.nan)  # the streamed samples, indexed like ndido-sim's truth
+    # Pitch-rate RMSE against the command of what the controller read at the end of each period (the
+    # next period's sensor row) against that period's command, from the streamed samples and from ndido-sim.
+    q_cmd = sim.setpoints[: n - 1, 1]
+    q_flown = np.full(n + 1, np.nan)  # the streamed samples, indexed like ndido-sim's sensor rows
     j = np.arange(n + 1) + shift
-    ok = have & (j >= 0) & (j < truth_q.shape[0])
+    ok = have & (j >= 0) & (j <= n)
     q_flown[j[ok]] = q_sitl[ok]
-    sitl_end = q_flown[1 : n + 1]
+    sitl_end = q_flown[1:n]
     valid = np.isfinite(sitl_end)
     rmse_sitl = math.degrees(math.sqrt(np.mean((sitl_end[valid] - q_cmd[valid]) ** 2)))
-    rmse_sim = math.degrees(math.sqrt(np.mean((truth_q[1 : n + 1] - q_cmd) ** 2)))
-    rmse_sim_same = math.degrees(math.sqrt(np.mean((truth_q[1 : n + 1][valid] - q_cmd[valid]) ** 2)))
+    rmse_sim = math.degrees(math.sqrt(np.mean((seen_q[1:n] - q_cmd) ** 2)))
+    rmse_sim_same = math.degrees(math.sqrt(np.mean((seen_q[1:n][valid] - q_cmd[valid]) ** 2)))
     rel = abs(rmse_sitl - rmse_sim_same) / rmse_sim_same
     print(
         f"\nndido-sitl Cobra: {n} periods in {wall:.1f} s wall; ATTITUDE coverage {coverage:.1%}, shift {shift}, "

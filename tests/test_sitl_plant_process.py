@@ -1,7 +1,7 @@
 """`ndido-plant` as the autopilot sees it: a real child process on real TCP (127.0.0.1, a free port),
 driven by a minimal fake autopilot that answers each HIL_SENSOR with HIL_ACTUATOR_CONTROLS.
 
-Reference values come from the plant's own models run in this process (trim, rk4_step, measure), so
+Reference values come from the plant's own models run in this process (trim, integrate_period, measure), so
 the checks are "the wire carries the model's numbers", to float32 precision.
 """
 
@@ -31,7 +31,7 @@ from sitl_plant.aero.aero_database import load_aero_database
 from sitl_plant.aircraft.vehicle import load_vehicle
 from sitl_plant.environment.atmosphere import density, isa
 from sitl_plant.models.equations_of_motion import N_ENV, X_QUAT
-from sitl_plant.models.integrator import make_workspace, rk4_step
+from sitl_plant.models.integrator import integrate_period, make_workspace, period_schedule
 from sitl_plant.sensors import (
     N_NOISE,
     N_SENSORS,
@@ -245,7 +245,9 @@ def autopilot(perfect_plant) -> Iterator[FakeAutopilot]:
 
 @dataclass
 class Reference:
-    """The plant's model stepped in this process, for comparison with what the wire carries."""
+    """The plant's model stepped in this process, for comparison with what the wire carries: the truth plant
+    (the plant's default), one period as the physics library integrates it (integrate_period: the previous
+    command held through the computation delay, the AHRS latched at its latency)."""
 
     x: np.ndarray
     spec: np.ndarray = field(default_factory=lambda: SensorSpec.perfect().as_array())
@@ -255,9 +257,11 @@ class Reference:
 
     def __post_init__(self) -> None:
         self.x = self.x.copy()
-        self.P = FULL_SCALE.parameters()
+        self.P = FULL_SCALE.with_plant("truth").parameters()
         self.tables = load_aero_database()
         self.work = make_workspace()
+        self.previous = TRIM.command.copy()
+        self.delay, self.latch = period_schedule(self.P, 0.001, 10)
 
     def sensors(self) -> np.ndarray:
         env = np.zeros(N_ENV)
@@ -277,8 +281,11 @@ class Reference:
     def advance(self, controls: list[float]) -> None:
         """One period with the controls as the plant decodes them (float32 on the wire, times the limits)."""
         command = np.array(controls[:7], dtype=np.float32).astype(np.float64) * SCALE
-        for _ in range(10):
-            rk4_step(self.x, command, np.zeros(N_ENV), self.P, self.tables.as_tuple(), 0.001, self.work)
+        tables, env = self.tables.as_tuple(), np.zeros(N_ENV)
+        integrate_period(
+            self.x, self.previous, command, env, self.P, tables, 0.001, 10, self.delay, self.latch, self.work
+        )
+        self.previous = command
         self.tick += 1
 
 
@@ -489,7 +496,9 @@ def test_rig_ticks_and_resets_to_an_alpha(tmp_path):
         rig = load_vehicle("scale-model").with_rig()
         assert tick.vane.alpha == pytest.approx(trim_rig(rig, 0.0).alpha_rad, abs=1e-7)
         assert (tick.state.vx, tick.state.vy, tick.state.vz) == (0, 0, 0)  # the rig does not translate
-        assert tick.state.true_airspeed == round(rig.rig.tunnel_speed_m_s * 100)
+        # The tunnel speed, give or take the truth rig's free-stream unsteadiness (5 sigma of its intensity).
+        sigma = rig.truth.figure("tunnel_unsteadiness", "turbulence_intensity") * rig.rig.tunnel_speed_m_s
+        assert abs(tick.state.true_airspeed / 100 - rig.rig.tunnel_speed_m_s) < 5 * sigma + 0.01
         assert fake.acknowledged_reset(0.0, 0.0, 20.0).result == mavlink.MAV_RESULT_ACCEPTED
         tick = fake.next_tick()
         assert tick.time_usec == 0 and tick.vane.alpha == pytest.approx(math.radians(20.0), abs=1e-6)
