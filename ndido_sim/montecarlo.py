@@ -22,6 +22,8 @@ turbulence_sigma_m_s   U(0, sigma_w moderate at the altitude)      Dryden sigma_
                                                                    2.88 m/s); 0 on the tunnel rig (no wind input)
 sensor_seed            uniform integer in [0, 2^53)                realistic sensors: noise and turn-on biases
 turbulence_seed        uniform integer in [0, 2^53)                the Dryden noise stream
+tunnel_intensity       U(low, high) of the vehicle file's range    the truth rig's free-stream turbulence intensity
+                                                                   (scale model: 0.03-0.3 %); 0 in free flight
 =====================  ==========================================  ==================================================
 
 The sensor noise levels are the realistic ``SensorSpec`` (docs/model.md); what is
@@ -71,6 +73,7 @@ from autopilot.scenario import CHANNELS, Scenario, load_scenario
 from ndido_sim.errors import EXIT_BAD_INPUT, UsageError
 from ndido_sim.plant_options import TRUTH_PLANT, PlantChoice, add_plant_arguments, plant_choice
 from ndido_sim.run import metrics, prepare_flight
+from sitl_plant.aircraft.vehicle import load_vehicle
 from sitl_plant.environment.turbulence import dryden_parameters, dryden_wind
 from sitl_plant.perturbations import environment_schedule
 
@@ -90,9 +93,10 @@ DISTRIBUTIONS = {
     "turbulence_sigma_m_s": f"U(0, Dryden sigma_w '{TURBULENCE_LEVEL}' at the scenario altitude); 0 on the rig",
     "sensor_seed": "integer U[0, 2^53): realistic sensor noise and turn-on biases",
     "turbulence_seed": "integer U[0, 2^53): Dryden noise",
+    "tunnel_intensity": "U(low, high) of the vehicle file's [truth.tunnel_unsteadiness] range on the rig; else 0",
 }
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the tunnel_intensity draw
 CAMPAIGN_FILE, SUMMARY_FILE = "campaign.jsonl", "summary.json"
 WORST_RUNS = 5
 PERCENTILES = (("p5", 5.0), ("p50", 50.0), ("p95", 95.0))
@@ -130,6 +134,7 @@ class Draw:
     turbulence_sigma_m_s: float
     sensor_seed: int
     turbulence_seed: int
+    tunnel_intensity: float
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -141,14 +146,20 @@ def _check_seed(label: str, value: int) -> int:
     return int(value)
 
 
-def draw_parameters(campaign_seed: int, index: int, turbulence_max_m_s: float) -> Draw:
+def draw_parameters(
+    campaign_seed: int, index: int, turbulence_max_m_s: float, tunnel_range: tuple[float, float] = (0.0, 0.0)
+) -> Draw:
     """Run ``index`` of campaign ``campaign_seed``: its own PCG64 stream, the distributions of the module docstring.
 
     ``turbulence_max_m_s`` is the top of the sigma_w draw, ``turbulence_limit_m_s(scenario)``
-    (it depends on the scenario's altitude, and is 0 on the rig).
+    (it depends on the scenario's altitude, and is 0 on the rig); ``tunnel_range`` the range of the tunnel's
+    turbulence intensity, ``tunnel_intensity_range(scenario)`` ((0, 0) in free flight).
     """
     if not (math.isfinite(turbulence_max_m_s) and turbulence_max_m_s >= 0.0):
         raise CampaignError(f"the turbulence limit must be a finite sigma_w >= 0 in m/s, got {turbulence_max_m_s!r}")
+    low, high = tunnel_range
+    if not (math.isfinite(low) and math.isfinite(high) and 0.0 <= low <= high < 1.0):
+        raise CampaignError(f"the tunnel intensity range must satisfy 0 <= low <= high < 1, got {tunnel_range!r}")
     rng = np.random.Generator(
         np.random.PCG64([_check_seed("campaign seed", campaign_seed), _check_seed("index", index)])
     )
@@ -159,7 +170,8 @@ def draw_parameters(campaign_seed: int, index: int, turbulence_max_m_s: float) -
     lag = float(np.clip(rng.lognormal(0.0, ACTUATOR_LAG_LOG_SIGMA), *ACTUATOR_LAG_RANGE))
     turbulence = float(rng.uniform(0.0, 1.0)) * float(turbulence_max_m_s)
     sensor_seed, turbulence_seed = (int(s) for s in rng.integers(0, RUN_SEED_LIMIT, size=2))
-    return Draw(int(campaign_seed), int(index), aero, mass, cg, lag, turbulence, sensor_seed, turbulence_seed)
+    tunnel = low + float(rng.uniform(0.0, 1.0)) * (high - low)
+    return Draw(int(campaign_seed), int(index), aero, mass, cg, lag, turbulence, sensor_seed, turbulence_seed, tunnel)
 
 
 def turbulence_limit_m_s(scenario: Scenario) -> float:
@@ -168,6 +180,15 @@ def turbulence_limit_m_s(scenario: Scenario) -> float:
         return 0.0
     sigma, _ = dryden_parameters(scenario.altitude_m, TURBULENCE_LEVEL)
     return float(sigma[2])
+
+
+def tunnel_intensity_range(scenario: Scenario) -> tuple[float, float]:
+    """The range the tunnel_intensity draw spans: on the rig, the vehicle file's sourced range of its truth
+    tunnel unsteadiness (docs/model.md); (0, 0) in free flight or where the file gives no range."""
+    if not scenario.rig:
+        return 0.0, 0.0
+    truth = load_vehicle(scenario.vehicle).truth
+    return truth.figure_range("tunnel_unsteadiness", "turbulence_intensity") or (0.0, 0.0)
 
 
 def primary_metric(scenario: Scenario) -> str:
@@ -227,6 +248,7 @@ def fly_one(scenario_name_or_path: str, law: str, draw: Draw, plant: PlantChoice
         sensors="realistic",
         seed=draw.sensor_seed,
         environment=_environment(scenario, draw),
+        tunnel_turbulence_intensity=draw.tunnel_intensity if scenario.rig else None,
         **plant.options(),
     )
     result = flight.fly()
@@ -373,6 +395,7 @@ def _header(
         "seed": seed,
         "runs": runs,
         "turbulence_max_m_s": turbulence_limit_m_s(scenario),
+        "tunnel_intensity_range": list(tunnel_intensity_range(scenario)),
         "distributions": DISTRIBUTIONS,
         "source_digest": _source_digest(),
         "created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
@@ -496,6 +519,7 @@ def run_campaign(
     flown_scenario = _validate(scenario, law, runs, seed)
     primary = primary_metric(flown_scenario)
     turbulence_max = turbulence_limit_m_s(flown_scenario)
+    tunnel_range = tunnel_intensity_range(flown_scenario)
     done: dict[int, dict[str, Any]] = {}
     f = None
     if out is not None:
@@ -519,7 +543,7 @@ def run_campaign(
         while True:
             # Draws are made as their chunk is submitted: a huge campaign starts at once and holds little.
             while len(in_flight) < MAX_IN_FLIGHT and (batch := next(batches, None)) is not None:
-                draws = [draw_parameters(seed, i, turbulence_max) for i in batch]
+                draws = [draw_parameters(seed, i, turbulence_max, tunnel_range) for i in batch]
                 in_flight.add(executor.submit(fly_chunk, scenario, law, draws, plant))
             if not in_flight:
                 break
@@ -551,7 +575,9 @@ def run_campaign(
 def replay(scenario: str, law: str, campaign_seed: int, index: int, plant: PlantChoice = TRUTH_PLANT) -> dict[str, Any]:
     """Re-fly run ``index`` of campaign ``campaign_seed`` in this process: its record, metrics bit for bit."""
     flown = _validate(scenario, law, 1, campaign_seed)
-    draw = draw_parameters(campaign_seed, _check_seed("index", index), turbulence_limit_m_s(flown))
+    draw = draw_parameters(
+        campaign_seed, _check_seed("index", index), turbulence_limit_m_s(flown), tunnel_intensity_range(flown)
+    )
     return fly_one(scenario, law, draw, plant)
 
 
@@ -741,7 +767,7 @@ def format_summary(document: dict[str, Any]) -> str:
         lines.append(
             f"          aero {d['aero_moment_delta']:+.3f}  mass {d['mass_inertia_delta']:+.3f}  "
             f"cg {d['cg_shift_mac']:+.4f} MAC  lag x{d['actuator_lag_scale']:.3f}  "
-            f"turbulence {d['turbulence_sigma_m_s']:.2f} m/s"
+            f"turbulence {d['turbulence_sigma_m_s']:.2f} m/s  tunnel Tu {100 * d.get('tunnel_intensity', 0.0):.3f} %"
         )
         lines.append(f"          {w['replay']}")
     return "\n".join(lines)

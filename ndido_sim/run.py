@@ -199,6 +199,7 @@ def prepare_flight(
     step_s: float = DEFAULT_STEP_S,
     plant: str = DEFAULT_PLANT,
     effects: frozenset[str] | None = None,
+    tunnel_turbulence_intensity: float | None = None,
 ) -> Flight:
     """Trim, build the plant (the truth model, or the design model the controller carries; `effects` a
     subset of the truth's), perturb it (only the plant), draw the sensor noise and start the controller."""
@@ -207,7 +208,9 @@ def prepare_flight(
     params.set("ALLOC_MASK", scenario.surface_mask)
     trim = trim_for(scenario)
     nominal = trim.vehicle
-    flown = nominal.perturbed(aero_moment_delta, mass_inertia_delta, cg_shift_mac, actuator_lag_scale)
+    flown = nominal.perturbed(
+        aero_moment_delta, mass_inertia_delta, cg_shift_mac, actuator_lag_scale, tunnel_turbulence_intensity
+    )
     flown = flown.with_plant(plant, effects)
     setpoints = scenario.setpoints(
         CONTROL_PERIOD_S, trim.alpha_rad, trim.speed_m_s, trim.thrust_n, nominal.thrust_max_n, nominal.thrust_min_n

@@ -94,6 +94,26 @@ def test_draws_follow_the_documented_distributions():
     assert len(set(seeds.tolist())) == seeds.size and seeds.max() < 2**53
 
 
+def test_the_tunnel_intensity_is_drawn_over_the_vehicle_files_range_on_the_rig_only():
+    from autopilot.scenario import load_scenario
+    from sitl_plant.aircraft.vehicle import load_vehicle
+
+    truth = load_vehicle("scale-model").truth
+    low, high = mc.tunnel_intensity_range(load_scenario("tunnel-aoa-pulse"))
+    assert (low, high) == truth.figure_range("tunnel_unsteadiness", "turbulence_intensity")
+    assert low < truth.figure("tunnel_unsteadiness", "turbulence_intensity") < high  # the file's figure: inside
+    assert mc.tunnel_intensity_range(load_scenario("cobra")) == (0.0, 0.0)
+    drawn = np.array([mc.draw_parameters(1, i, 0.0, (low, high)).tunnel_intensity for i in range(2000)])
+    assert drawn.min() >= low and drawn.max() <= high
+    assert abs(drawn.mean() - (low + high) / 2) < 0.03 * (high - low)
+    # Drawn last: every earlier draw of a run is what it was without it.
+    assert (
+        mc.draw_parameters(1, 5, 0.0, (low, high)).aero_moment_delta == mc.draw_parameters(1, 5, 0.0).aero_moment_delta
+    )
+    with pytest.raises(mc.CampaignError, match="tunnel intensity range"):
+        mc.draw_parameters(1, 5, 0.0, (0.01, 0.001))
+
+
 def test_turbulence_limit_is_moderate_at_altitude_and_zero_on_the_rig():
     from autopilot.scenario import load_scenario
 
@@ -128,7 +148,12 @@ def test_campaign_file_holds_the_summarised_records(campaign):
     assert [r["index"] for r in records] == list(range(RUNS))
     assert records == summary.records  # every line on disk is what the summary counts
     for r in records:
-        assert r["draw"] == mc.draw_parameters(SEED, r["index"], header["turbulence_max_m_s"]).as_dict()
+        assert (
+            r["draw"]
+            == mc.draw_parameters(
+                SEED, r["index"], header["turbulence_max_m_s"], tuple(header["tunnel_intensity_range"])
+            ).as_dict()
+        )
         assert r["sim_time_s"] == pytest.approx(30.0) or r["diverged"]
     document = summary.to_dict()
     failures = sum(r["diverged"] for r in records)

@@ -154,6 +154,20 @@ def test_the_servo_deadband_leaves_it_within_its_width_of_the_command() -> None:
     assert np.max(np.abs(small)) == 0.0
 
 
+def test_the_actuator_lag_scale_stretches_the_servo_in_time() -> None:
+    """The Monte Carlo's actuator_lag_scale slows the truth servo as it slows the design's lag: its step
+    response, drawn against time / scale, is the nominal one."""
+    scale = 1.5
+    nominal = RIG.with_plant("truth", frozenset({"actuators"}))
+    P, slow = nominal.parameters(), nominal.perturbed(actuator_lag_scale=scale).parameters()
+    assert slow[vp.P_ACT_WN] == pytest.approx(P[vp.P_ACT_WN] / scale)
+    assert slow[vp.P_SURF_TAU] == pytest.approx(P[vp.P_SURF_TAU] * scale)  # the design's lag, as before
+    for p in (P, slow):
+        p[vp.P_ACT_DEADBAND] = 0.0
+    fast, stretched = servo_step(P, math.radians(5.0), 0.4), servo_step(slow, math.radians(5.0), 0.6)
+    assert np.argmax(stretched) == pytest.approx(scale * np.argmax(fast), abs=2)  # the peak, scale x later
+
+
 def test_the_command_delay_holds_the_previous_command_for_its_fraction_of_the_period() -> None:
     vehicle = load_vehicle("full-scale")
     P = parameters_with(vehicle, "computation_delay")
@@ -276,6 +290,14 @@ def test_a_bad_truth_table_is_refused_naming_the_effect(change: tuple[str, str],
     assert old in SHIPPED
     with pytest.raises(VehicleError, match=words):
         vehicle_from_toml(SHIPPED.replace(old, new, 1), "bad.toml")
+
+
+def test_a_figure_outside_its_sourced_range_is_refused() -> None:
+    shipped = (REPO / "sitl_plant/aircraft/data/scale-model.toml").read_text()
+    assert "turbulence_intensity = 0.00165" in shipped
+    text = shipped.replace("turbulence_intensity = 0.00165", "turbulence_intensity = 0.01", 1)
+    with pytest.raises(VehicleError, match="outside its range 'turbulence_intensity_low'"):
+        vehicle_from_toml(text, "bad.toml")
 
 
 def test_an_effect_without_a_source_is_refused() -> None:

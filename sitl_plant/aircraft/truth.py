@@ -38,8 +38,14 @@ EFFECTS: dict[str, dict[str, tuple[float, float]]] = {  # effect -> {figure: (lo
     "vanes": {"distance_constant_m": (0.0, 100.0), "lever_arm_m": (-50.0, 50.0)},
     "ahrs_latency": {"latency_s": (0.0, 0.1)},
     "computation_delay": {"fraction_of_period": (0.0, 1.0)},
-    "tunnel_unsteadiness": {"turbulence_intensity": (0.0, 0.05), "length_scale_m": (0.01, 100.0)},
+    "tunnel_unsteadiness": {
+        "turbulence_intensity": (0.0, 0.05),
+        "turbulence_intensity_low": (0.0, 0.05),
+        "turbulence_intensity_high": (0.0, 0.05),
+        "length_scale_m": (0.01, 100.0),
+    },
 }
+RANGE_SUFFIXES = ("_low", "_high")  # a figure `k` with `k_low` and `k_high`: its sources' range (k their middle)
 RIG_ONLY = frozenset({"tunnel_unsteadiness"})
 PLANTS = ("truth", "design")  # what --plant chooses: every enabled effect, or none
 DEFAULT_PLANT = PLANTS[0]
@@ -70,6 +76,12 @@ class TruthModel:
 
     def figure(self, effect: str, key: str) -> float:
         return self.effects[effect].figures[key]
+
+    def figure_range(self, effect: str, key: str) -> tuple[float, float] | None:
+        """(low, high) of a figure whose sources give a range (the Monte Carlo draws over it), else None."""
+        figures = self.effects[effect].figures if effect in self.effects else {}
+        low, high = (figures.get(key + suffix) for suffix in RANGE_SUFFIXES)
+        return None if low is None or high is None else (low, high)
 
     def is_active(self, effect: str) -> bool:
         return effect in self.active
@@ -130,4 +142,19 @@ def _effect(name: str, body: object, here: str) -> Effect:
         figures[key] = float(value)
     if enabled and not EFFECTS[name]:
         raise TruthModelError(f"{here}: this effect has no model to enable (its figures were never sourced)")
+    _check_ranges(figures, here)
     return Effect(name, enabled, figures, source.strip())
+
+
+def _check_ranges(figures: dict[str, float], here: str) -> None:
+    """A figure with a sourced range must lie within it (the file uses the range's middle; docs/model.md)."""
+    low_suffix, high_suffix = RANGE_SUFFIXES
+    for key, value in figures.items():
+        low, high = figures.get(key + low_suffix), figures.get(key + high_suffix)
+        if low is None or high is None:
+            continue
+        if not low <= value <= high:
+            raise TruthModelError(
+                f"{here}: '{key}' = {value:g} lies outside its range '{key}{low_suffix}'..'{key}{high_suffix}' "
+                f"= {low:g}..{high:g}"
+            )

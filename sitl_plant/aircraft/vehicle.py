@@ -132,6 +132,8 @@ class Vehicle:
     truth: TruthModel = field(default_factory=TruthModel)  # the file's effects; `truth.active` ones are flown
     aero_moment_scale: float = 1.0
     mass_scale: float = 1.0
+    actuator_lag_scale: float = 1.0  # the truth servo's time scale (the design's lags carry it in `surfaces`)
+    tunnel_turbulence_intensity: float | None = None  # a Monte Carlo draw in place of the file's figure
     rig_mode: bool = field(default=False)
 
     def with_rig(self, enabled: bool = True) -> Vehicle:
@@ -162,6 +164,7 @@ class Vehicle:
         mass_inertia_delta: float = 0.0,
         cg_shift_mac: float = 0.0,
         actuator_lag_scale: float = 1.0,
+        tunnel_turbulence_intensity: float | None = None,
     ) -> Vehicle:
         """Plant-only perturbations (Sections 4.2 and 6, and the Monte Carlo campaigns).
 
@@ -170,7 +173,9 @@ class Vehicle:
         mass_inertia_delta: mass and all inertias x (1 + delta).
         cg_shift_mac: the CG moved forward by this fraction of the MAC (negative: aft), on top of
         Eq. 12's 10%.
-        actuator_lag_scale: every surface's time constant x this factor.
+        actuator_lag_scale: every surface's time constant x this factor (the truth's second-order servo:
+        its natural frequency / this factor, the same stretch of its response in time).
+        tunnel_turbulence_intensity: the truth rig's free-stream intensity in place of the file's figure.
         """
         for label, value in (("aero moment scale", aero_moment_delta), ("mass/inertia scale", mass_inertia_delta)):
             if not math.isfinite(value) or value <= -1.0:
@@ -179,6 +184,8 @@ class Vehicle:
             raise VehicleError(f"CG shift must be within +/-0.5 MAC, got {cg_shift_mac}")
         if not math.isfinite(actuator_lag_scale) or actuator_lag_scale <= 0.0:
             raise VehicleError(f"actuator lag scale must be a positive number, got {actuator_lag_scale}")
+        if tunnel_turbulence_intensity is not None and not 0.0 <= tunnel_turbulence_intensity < 1.0:
+            raise VehicleError(f"tunnel turbulence intensity must be in [0, 1), got {tunnel_turbulence_intensity}")
         surfaces = tuple(replace(s, time_constant_s=s.time_constant_s * actuator_lag_scale) for s in self.surfaces)
         return replace(
             self,
@@ -186,6 +193,8 @@ class Vehicle:
             mass_scale=1.0 + mass_inertia_delta,
             cg_ahead_of_ref_mac=self.cg_ahead_of_ref_mac + cg_shift_mac,
             surfaces=surfaces,
+            actuator_lag_scale=self.actuator_lag_scale * actuator_lag_scale,
+            tunnel_turbulence_intensity=tunnel_turbulence_intensity,
         )
 
     @property
@@ -240,7 +249,7 @@ class Vehicle:
             p[P_GK_TAU2] = t.figure("unsteady_aero", "tau2_c_per_v")
         if t.is_active("actuators"):
             p[P_ACT2_ON] = 1.0
-            p[P_ACT_WN] = t.figure("actuators", "natural_frequency_rad_s")
+            p[P_ACT_WN] = t.figure("actuators", "natural_frequency_rad_s") / self.actuator_lag_scale
             p[P_ACT_ZETA] = t.figure("actuators", "damping_ratio")
             p[P_ACT_DEADBAND] = 0.5 * math.radians(t.figure("actuators", "deadband_deg"))
             p[P_ACT_DELAY] = t.figure("actuators", "transport_delay_s")
@@ -258,7 +267,8 @@ class Vehicle:
             p[P_COMPUTE_DELAY] = t.figure("computation_delay", "fraction_of_period")
         p[P_TRUTH_ON] = max(p[P_GK_ON], p[P_IMU_ON], p[P_VANE_ON], p[P_ACT2_ON])
         if t.is_active("tunnel_unsteadiness") and self.rig_mode:
-            p[P_TUNNEL_TU] = t.figure("tunnel_unsteadiness", "turbulence_intensity")
+            drawn = self.tunnel_turbulence_intensity
+            p[P_TUNNEL_TU] = t.figure("tunnel_unsteadiness", "turbulence_intensity") if drawn is None else drawn
             p[P_TUNNEL_SCALE] = t.figure("tunnel_unsteadiness", "length_scale_m")
 
 
