@@ -46,7 +46,7 @@ PAPER = {
 }
 COBRA_COMMAND_DEG_S = 40.0
 PULL_UP_S = (2.0, 6.0)
-ATTRIBUTION_SCENARIOS = ("cobra", "tunnel-aoa-pulse")
+ATTRIBUTION_SCENARIOS = ("cobra", "rig-aoa-pulse", "tunnel-aoa-pulse")
 MONTE_CARLO_SCENARIOS = ("cobra", "rig-aoa-pulse", "tunnel-aoa-pulse")
 
 
@@ -476,8 +476,9 @@ def _with_executor(executor: Executor | None, work: Callable[[Executor], None]) 
 
 
 def attribution_section(report: Report, settings: Settings, executor: Executor | None) -> None:
-    """Each truth effect alone on the design plant: the Cobra (one flight) and the tunnel pulse (a campaign)."""
-    cobra = load_scenario("cobra")
+    """Each truth effect alone on the design plant: the Cobra and the pre-test pulse (one flight each) and the
+    tunnel pulse (a campaign)."""
+    cobra, pretest = load_scenario("cobra"), load_scenario("rig-aoa-pulse")
     cases: dict[str, PlantChoice] = {"design (none)": DESIGN_PLANT}
     for name in ATTRIBUTION_SCENARIOS:
         vehicle = load_vehicle(load_scenario(name).vehicle)
@@ -498,6 +499,10 @@ def attribution_section(report: Report, settings: Settings, executor: Executor |
                     for law, r in flown.items()
                 }
             if choice.effects is None or choice.effects <= scale_model:
+                row["pretest"] = {
+                    law: metrics(run_scenario(pretest, law, **choice.options()))["settling_rmse_alpha_deg"]
+                    for law in ("ndi", "ndi-do")
+                }
                 row["tunnel"] = {
                     law: _campaign("tunnel-aoa-pulse", law, settings.attribution_runs, settings.seed, pool, choice)
                     for law in ("ndi", "ndi-do")
@@ -509,7 +514,7 @@ def attribution_section(report: Report, settings: Settings, executor: Executor |
         label: {
             k: (
                 v
-                if k == "cobra"
+                if k in ("cobra", "pretest")
                 else {
                     law: {"failure_rate": s["failure_rate"], "failure_rate_ci95": s["failure_rate_ci95"]}
                     for law, s in v.items()
@@ -521,8 +526,8 @@ def attribution_section(report: Report, settings: Settings, executor: Executor |
     }
     lines = [
         "| effect alone | Cobra q RMSE NDI / NDI-DO (deg/s) | NDI-DO vs NDI | Cobra peak q NDI / NDI-DO | "
-        "tunnel pulse failure NDI | tunnel pulse failure NDI-DO |",
-        "|---|---|---|---|---|---|",
+        "pre-test settling RMSE NDI / NDI-DO (deg) | tunnel pulse failure NDI | tunnel pulse failure NDI-DO |",
+        "|---|---|---|---|---|---|---|",
     ]
     for label, row in figures.items():
         c = row.get("cobra")
@@ -534,13 +539,17 @@ def attribution_section(report: Report, settings: Settings, executor: Executor |
                 f"{c['ndi']['rmse_q_deg_s']:.2f} / {c['ndi-do']['rmse_q_deg_s']:.2f} | {_pct(change)} | "
                 f"{c['ndi']['peak_q_deg_s']:.1f} / {c['ndi-do']['peak_q_deg_s']:.1f}"
             )
+        pre = row.get("pretest")
+        pretest_cell = "-" if pre is None else f"{_fmt(pre['ndi'])} / {_fmt(pre['ndi-do'])}"
         tunnel = row.get("tunnel", {})
         lines.append(
-            f"| {label} | {cobra_cells} | {_failure_cell(tunnel.get('ndi'))} | {_failure_cell(tunnel.get('ndi-do'))} |"
+            f"| {label} | {cobra_cells} | {pretest_cell} | {_failure_cell(tunnel.get('ndi'))} | "
+            f"{_failure_cell(tunnel.get('ndi-do'))} |"
         )
     body = f"""
 Each truth effect flown alone on top of the design model (`--effects NAME`), beside the design plant (no
-effect) and the whole truth model: the Cobra (rates mode, perfect sensors, one flight) and the tunnel test's
+effect) and the whole truth model: the Cobra (rates mode, perfect sensors, one flight), the pre-test pulse
+(`rig-aoa-pulse`, all surfaces, perfect sensors, one flight: Table 3's settling RMSE) and the tunnel test's
 pulse (inner elevons only, realistic sensors; the failure rate of a {settings.attribution_runs}-run campaign,
 seed {settings.seed}, with the Monte Carlo's draws of the plant). An effect a vehicle's file leaves off, or
 that it does not have (the full-scale vehicle has no servo model beyond the design's and no tunnel), shows

@@ -111,6 +111,7 @@ class Child:
     proc: subprocess.Popen | None = None
     stdout_path: Path = field(init=False)
     stderr_path: Path = field(init=False)
+    stdout_start: int = field(init=False, default=0)  # where this run's stdout begins in a reused log file
 
     def __post_init__(self) -> None:
         self.stdout_path = self.log_dir / f"{self.name}.stdout"
@@ -119,6 +120,7 @@ class Child:
     def start(self) -> None:
         """Spawn it (OSError if the command cannot be executed)."""
         env = dict(os.environ, PYTHONUNBUFFERED="1")  # every line reaches the file at once
+        self.stdout_start = self.stdout_path.stat().st_size if self.stdout_path.exists() else 0
         with self.stdout_path.open("ab") as out, self.stderr_path.open("ab") as err:
             self.proc = subprocess.Popen(
                 self.argv,
@@ -188,8 +190,10 @@ def wait_for_endpoint(plant: Child, timeout_s: float, stop: StopFlag) -> str | N
     """The endpoint the plant announces on stdout, or None (it exited, timed out, or a stop came)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not stop.requested:
-        try:
-            text = plant.stdout_path.read_text(errors="replace")
+        try:  # this run's lines only: a reused --log-dir still holds an earlier plant's endpoint
+            with plant.stdout_path.open("rb") as f:
+                f.seek(plant.stdout_start)
+                text = f.read().decode(errors="replace")
         except OSError:
             text = ""
         for line in text.splitlines():

@@ -203,6 +203,20 @@ def test_sigterm_stops_both_and_leaves_no_orphans(tmp_path, launchers):
     assert "SIGTERM: stopping" in (logs / "sitl.log").read_text()
 
 
+def test_a_reused_log_dir_connects_the_autopilot_to_this_runs_plant(tmp_path, launchers):
+    """The children's stdout files are appended to; the endpoint handed on is the one this plant announced."""
+    stale = tmp_path / "run" / "plant.stdout"
+    stale.parent.mkdir()
+    stale.write_text("ndido-plant listening on tcp:127.0.0.1:1\n")  # an earlier run's plant, long gone
+    launcher = start(launchers, tmp_path)
+    _, _, endpoint = launcher.wait_started()
+    assert endpoint != "tcp:127.0.0.1:1"
+    info = launcher.standin_info(ticks=10)  # connected and ticked: it was handed the live plant
+    assert info["argv"][info["argv"].index("--plant") + 1] == endpoint
+    launcher.proc.send_signal(signal.SIGTERM)
+    assert launcher.wait() == sitl_launcher.EXIT_OK, launcher.stderr()
+
+
 def test_autopilot_death_stops_the_plant(tmp_path, launchers):
     launcher = start(launchers, tmp_path)
     plant, autopilot, _ = launcher.wait_started()

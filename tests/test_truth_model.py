@@ -283,6 +283,8 @@ SHIPPED = (REPO / "sitl_plant/aircraft/data/full-scale.toml").read_text()
         (("gyro_delay_s = 0.0048", "gyro_delay_s = 5.0"), "outside its physical range"),
         (("enabled = true\ntau1_c_per_v = 0.0\n", 'enabled = "yes"\ntau1_c_per_v = 0.0\n'), "'enabled' must be"),
         (("[truth.vanes]", "[truth.flutter]"), "unknown effect"),
+        (("distance_constant_m = 1.67", "distance_constant_m = 0.0"), r"outside its physical range 0.5\.\.100"),
+        (("tau1_c_per_v = 0.0", "tau1_c_per_v = 0.1"), r"range 0 or 0.5\.\.100"),
     ],
 )
 def test_a_bad_truth_table_is_refused_naming_the_effect(change: tuple[str, str], words: str) -> None:
@@ -323,6 +325,18 @@ def test_the_cli_refuses_a_bad_vehicle_file_and_an_unknown_plant_with_exit_2(tmp
     assert result.returncode == 2 and "truth" in result.stderr and "design" in result.stderr
     result = _ndido_sim("run", "cobra", "--effects", "surface_interaction")
     assert result.returncode == 2 and "off in this vehicle's file" in result.stderr
+
+
+def test_delays_beyond_one_control_period_are_refused_by_both_command_lines(tmp_path: Path) -> None:
+    bad = tmp_path / "late.toml"
+    bad.write_text(SHIPPED.replace("fraction_of_period = 0.64", "fraction_of_period = 0.99"))
+    result = _ndido_sim("run", "cobra", "--vehicle", str(bad))
+    assert result.returncode == 2 and "must each stay below one control period" in result.stderr
+    plant = subprocess.run(
+        [sys.executable, "-m", "sitl_plant.server", "--vehicle", str(bad), "--port", "0"],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert plant.returncode == 2 and "must each stay below one control period" in plant.stderr
 
 
 def test_run_json_says_which_plant_flew(tmp_path: Path) -> None:

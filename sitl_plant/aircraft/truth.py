@@ -25,17 +25,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-EFFECTS: dict[str, dict[str, tuple[float, float]]] = {  # effect -> {figure: (lowest, highest) physical value}
-    "unsteady_aero": {"tau1_c_per_v": (0.0, 100.0), "tau2_c_per_v": (0.0, 100.0)},
+# effect -> {figure: (lowest, highest) physical value}. The lowest lag of each lagged state is what RK4 at its
+# 1 ms step integrates stably up to 250 m/s (a time constant of 2 ms or more): a lag below that is the effect
+# switched off, not a figure (tau1 alone may also be 0: the quasi-steady form, no relaxation state).
+EFFECTS: dict[str, dict[str, tuple[float, float]]] = {
+    "unsteady_aero": {"tau1_c_per_v": (0.5, 100.0), "tau2_c_per_v": (0.5, 100.0)},
     "surface_interaction": {},
     "actuators": {
-        "natural_frequency_rad_s": (1.0, 2000.0),
+        "natural_frequency_rad_s": (1.0, 500.0),
         "damping_ratio": (0.05, 5.0),
         "deadband_deg": (0.0, 5.0),
-        "transport_delay_s": (0.0, 0.1),
+        "transport_delay_s": (0.0, 0.01),
     },
-    "imu_filter": {"gyro_delay_s": (0.0, 0.1), "accel_delay_s": (0.0, 0.1)},
-    "vanes": {"distance_constant_m": (0.0, 100.0), "lever_arm_m": (-50.0, 50.0)},
+    "imu_filter": {"gyro_delay_s": (0.002, 0.1), "accel_delay_s": (0.002, 0.1)},
+    "vanes": {"distance_constant_m": (0.5, 100.0), "lever_arm_m": (-50.0, 50.0)},
     "ahrs_latency": {"latency_s": (0.0, 0.1)},
     "computation_delay": {"fraction_of_period": (0.0, 1.0)},
     "tunnel_unsteadiness": {
@@ -46,6 +49,7 @@ EFFECTS: dict[str, dict[str, tuple[float, float]]] = {  # effect -> {figure: (lo
     },
 }
 RANGE_SUFFIXES = ("_low", "_high")  # a figure `k` with `k_low` and `k_high`: its sources' range (k their middle)
+ZERO_ALLOWED = frozenset({("unsteady_aero", "tau1_c_per_v")})  # figures for which 0 is a form, not a lag
 RIG_ONLY = frozenset({"tunnel_unsteadiness"})
 PLANTS = ("truth", "design")  # what --plant chooses: every enabled effect, or none
 DEFAULT_PLANT = PLANTS[0]
@@ -137,8 +141,10 @@ def _effect(name: str, body: object, here: str) -> Effect:
         value = body[key]
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
             raise TruthModelError(f"{here}: '{key}' must be a finite number, got {value!r}")
-        if not lo <= value <= hi:
-            raise TruthModelError(f"{here}: '{key}' = {value:g} is outside its physical range {lo:g}..{hi:g}")
+        zero_allowed = (name, key) in ZERO_ALLOWED
+        if not (lo <= value <= hi or (zero_allowed and value == 0)):
+            allowed = f"0 or {lo:g}..{hi:g}" if zero_allowed else f"{lo:g}..{hi:g}"
+            raise TruthModelError(f"{here}: '{key}' = {value:g} is outside its physical range {allowed}")
         figures[key] = float(value)
     if enabled and not EFFECTS[name]:
         raise TruthModelError(f"{here}: this effect has no model to enable (its figures were never sourced)")

@@ -91,7 +91,7 @@ def period_schedule(P: np.ndarray, dt: float, steps: int) -> tuple[int, int]:
     delay = round((P[vp.P_COMPUTE_DELAY] * period + P[vp.P_ACT_DELAY]) / dt)
     latency = round(P[vp.P_AHRS_LATENCY] / dt)
     if not 0 <= delay < steps or not 0 <= latency < steps:
-        raise ValueError(
+        raise vp.VehicleError(
             f"the truth model's command delay ({delay * dt * 1e3:g} ms) and AHRS latency ({latency * dt * 1e3:g} ms) "
             f"must each stay below one control period ({period * 1e3:g} ms)"
         )

@@ -24,6 +24,7 @@ from ndido_process.realtime import use_realtime_scheduling
 from ndido_process.stop_flag import StopFlag
 from sitl_plant.aircraft.truth import DEFAULT_PLANT, PLANTS
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, Vehicle, VehicleError, load_vehicle
+from sitl_plant.models.integrator import period_schedule
 from sitl_plant.sensors import SAMPLE_PERIOD_S
 from sitl_plant.server.plant_server import EXIT_DISCONNECTED, EXIT_OK, PlantServer
 from sitl_plant.server.simulation import Plant, describe_trim
@@ -136,6 +137,10 @@ def validate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple
         parser.error(f"--step-ms {args.step_ms:g} does not divide the 10 ms control period (try 1, 2, 2.5, 5 or 10)")
     if args.clock == "realtime" and math.isinf(args.speed):
         parser.error("--clock realtime runs on a wall-clock timer: give a finite --speed")
+    try:  # the truth's delays must fit the period at this step
+        period_schedule(vehicle.with_plant(args.plant).parameters(), SAMPLE_PERIOD_S / steps, steps)
+    except VehicleError as exc:
+        parser.error(str(exc))
     return vehicle, host, steps
 
 
