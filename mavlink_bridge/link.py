@@ -27,6 +27,15 @@ call each (a Python socket with a timeout polls before every recv and send: twic
 packets, which every MAVLink receiver parses) and one tlog flush. Callers that wait on several links
 in one select use `sockets()` and then `receive()`, which reads without selecting again.
 
+Receive budget: `receive(deadline, max_reads, max_bytes)` stops reading at any of the three, leaving the rest in
+the kernel's buffer, and cuts a datagram at max_bytes (the cut is counted, `stats.truncated_in`); a UDP socket
+on Linux also reports how many datagrams the kernel dropped for want of buffer room (SO_RXQ_OVFL,
+`stats.dropped_in`). The autopilot's GCS link reads within such a budget every control period.
+
+The plant link's codec: with `codec=mavlink_bridge.struct_codec.PLANT_CODEC` a link parses with
+struct_codec.FrameParser (precompiled structs for the plant link's messages, pymavlink's decode for the rest)
+and `send_fields()` packs those messages without pymavlink's objects. For unsigned links only.
+
 Security: with `signing_key`, everything sent is signed and incoming packets are checked by
 mavlink_bridge.signing.SignatureVerifier (unsigned accepted only for HEARTBEAT and RADIO_STATUS);
 rejected packets are counted and neither returned nor logged.
@@ -38,6 +47,8 @@ import contextlib
 import ipaddress
 import select
 import socket
+import struct
+import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -46,6 +57,7 @@ from typing import Any, Literal
 
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.signing import SignatureVerifier, enable_signing, follow_wall_clock
+from mavlink_bridge.struct_codec import Codec, FrameParser, Layout
 from mavlink_bridge.tlog import TlogRecorder
 
 LOOPBACK = "127.0.0.1"
@@ -57,6 +69,11 @@ _MAX_READS_PER_POLL = 1024  # bound the drain so that a flood cannot keep poll()
 # A UDP batch is cut into datagrams of at most this much (whole packets): a remote GCS then gets
 # datagrams that fit one Ethernet frame instead of IP fragments, any of which lost loses them all.
 _MAX_BATCH_DATAGRAM = 1400
+# Linux: SO_RXQ_OVFL makes every datagram read carry the socket's count of datagrams dropped so far for want of
+# receive-buffer room (socket(7)); Python's socket module does not name it.
+_SO_RXQ_OVFL = 40 if sys.platform.startswith("linux") else None
+_DROP_COUNTER = struct.Struct("=I")
+_ANCILLARY_SIZE = socket.CMSG_SPACE(_DROP_COUNTER.size)
 
 
 class LinkError(RuntimeError):
@@ -76,6 +93,10 @@ class LinkStats:
     rejected: int = 0  # failed signature verification (dropped)
     connections: int = 0  # tcpin: clients accepted
     dropped_out: int = 0  # UDP datagrams the kernel refused (send buffer full): lost, as UDP may lose them
+    dropped_in: int = 0  # UDP datagrams the kernel dropped, its receive buffer full (Linux; 0 elsewhere)
+    truncated_in: int = 0  # datagrams cut at receive()'s max_bytes (the rest of each is dropped unparsed)
+    reads: int = 0  # recv calls that returned data (datagrams, for UDP)
+    bytes_in: int = 0  # bytes those returned (before any cut)
 
 
 def check_address(host: str, allow_remote: bool) -> str:
@@ -121,6 +142,28 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+class _PymavlinkParser:
+    """pymavlink's own parser, drained to the last message of each chunk of input."""
+
+    def __init__(self) -> None:
+        # Keyless on purpose: a keyed pymavlink object verifies signatures itself, with issue #961.
+        # robust_parsing turns framing and CRC errors into MAVLink_bad_data messages instead of
+        # exceptions, so one bad byte cannot stop the drain loop with good packets still buffered.
+        self._mav = mavlink.MAVLink(None, 0, 0)
+        self._mav.robust_parsing = True
+
+    def buf_len(self) -> int:
+        return self._mav.buf_len()
+
+    def parse(self, data: bytes) -> list[Any]:
+        out: list[Any] = []
+        msg = self._mav.parse_char(data)
+        while msg is not None:  # parse_char hands out one message per call: drain to None
+            out.append(msg)
+            msg = self._mav.parse_char(b"")
+        return out
+
+
 class _SocketWriter:
     """The `file` pymavlink's MAVLink.send writes packed bytes to."""
 
@@ -153,9 +196,12 @@ class Link:
         recorder: TlogRecorder | None = None,
         connect_timeout: float = 5.0,
         send_timeout: float = 1.0,
+        codec: Codec | None = None,
     ) -> None:
         if kind not in ("udpin", "udpout", "tcpin", "tcp"):
             raise LinkError(f"unknown link kind {kind!r}")
+        if codec is not None and signing_key is not None:
+            raise LinkError("the struct codec packs unsigned frames: it is for the (unsigned) plant link only")
         self.kind: Kind = kind
         self.stats = LinkStats()
         self.recorder = recorder
@@ -164,6 +210,7 @@ class Link:
         self._signs = signing_key is not None
         if self._signs:
             enable_signing(self.mav, signing_key, link_id=link_id)
+        self._codec = codec
         self._parser = self._new_parser()
         self._send_timeout = send_timeout
         self._peer: Address | None = None
@@ -214,6 +261,9 @@ class Link:
         if self.kind in ("udpin", "udpout"):
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.setblocking(False)  # reads follow a select; a full send buffer drops a datagram, never blocks
+            if _SO_RXQ_OVFL is not None:
+                with contextlib.suppress(OSError):  # without it, dropped_in stays 0
+                    sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
             self._sock = sock
             if self.kind == "udpin":
                 sock.bind((host, port))
@@ -248,14 +298,8 @@ class Link:
         self._closed_reason = None
         self._parser = self._new_parser()  # a new stream must not inherit half a packet
 
-    @staticmethod
-    def _new_parser() -> Any:
-        # Keyless on purpose: a keyed pymavlink object verifies signatures itself, with issue #961.
-        # robust_parsing turns framing and CRC errors into MAVLink_bad_data messages instead of
-        # exceptions, so one bad byte cannot stop the drain loop with good packets still buffered.
-        parser = mavlink.MAVLink(None, 0, 0)
-        parser.robust_parsing = True
-        return parser
+    def _new_parser(self) -> _PymavlinkParser | FrameParser:
+        return FrameParser(self._codec) if self._codec is not None else _PymavlinkParser()
 
     # --- state --------------------------------------------------------------------------------
 
@@ -301,6 +345,18 @@ class Link:
         if self._signs:
             follow_wall_clock(self.mav)
         self.mav.send(msg)
+
+    def send_fields(self, layout: Layout, fields: Any) -> None:
+        """Send one message by its layout (struct_codec) and field values, in the order its generated class's
+        constructor takes them: the frame pymavlink would send, with the same sequence counter, without building
+        a message object. NoPeerError as send()."""
+        if self._signs:
+            raise LinkError("send_fields packs unsigned frames: use send() on a signed link")
+        self._require_peer()
+        mav = self.mav
+        frame = layout.pack(fields, mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.seq = (mav.seq + 1) % 256
+        self._write(frame)
 
     def _require_peer(self) -> None:
         if self.has_peer:
@@ -459,18 +515,21 @@ class Link:
             if messages or time.monotonic() >= deadline:
                 return messages
 
-    def receive(self, deadline: float | None = None, max_reads: int = _MAX_READS_PER_POLL) -> list[Any]:
+    def receive(
+        self, deadline: float | None = None, max_reads: int = _MAX_READS_PER_POLL, max_bytes: int | None = None
+    ) -> list[Any]:
         """Every message readable now, without waiting: for a caller whose own select over sockets() found
         this link ready (poll(0) would select once more). A tcpin accepts a waiting client first.
 
-        deadline (time.monotonic()) and max_reads: stop reading once it has passed (after at least one read) or
-        after max_reads reads, leaving the rest in the kernel's buffer for the next call: a flood must not hold
-        a realtime loop past its period."""
+        deadline (time.monotonic()), max_reads and max_bytes: stop reading once the deadline has passed (after at
+        least one read), after max_reads reads or max_bytes bytes, leaving the rest in the kernel's buffer for
+        the next call: a flood must not hold the caller's loop. A datagram that would go past max_bytes is parsed
+        up to it and the rest dropped (stats.truncated_in)."""
         if self._listener is not None:
             ready, _, _ = select.select([self._listener], [], [], 0.0)
             if ready:
                 self._accept_one()
-        return self._drain(deadline, max_reads) if self._sock is not None else []
+        return self._drain(deadline, max_reads, max_bytes) if self._sock is not None else []
 
     def _accept_one(self) -> None:
         assert self._listener is not None
@@ -483,12 +542,15 @@ class Link:
         self._attach_stream(sock, (addr[0], addr[1]))
         self.stats.connections += 1
 
-    def _drain(self, deadline: float | None = None, max_reads: int = _MAX_READS_PER_POLL) -> list[Any]:
-        """Read everything ready on the data socket (not blocking) and parse all of it (up to deadline)."""
+    def _drain(
+        self, deadline: float | None = None, max_reads: int = _MAX_READS_PER_POLL, max_bytes: int | None = None
+    ) -> list[Any]:
+        """Read everything ready on the data socket (not blocking) and parse all of it (within the limits)."""
         messages: list[Any] = []
         stream = self.kind in ("tcpin", "tcp")
+        room = max_bytes if max_bytes is not None else -1  # bytes left to parse; -1: no limit
         for reads in range(max_reads):
-            if deadline is not None and reads and time.monotonic() >= deadline:
+            if (deadline is not None and reads and time.monotonic() >= deadline) or room == 0:
                 break
             sock = self._sock
             if sock is None:
@@ -497,7 +559,7 @@ class Link:
                 if stream:
                     data, addr = sock.recv(_RECV_SIZE), self._peer
                 else:
-                    data, addr = sock.recvfrom(_RECV_SIZE)
+                    data, addr = self._recv_datagram(sock)
             except BlockingIOError:
                 break
             except OSError as exc:
@@ -510,16 +572,24 @@ class Link:
             if not data and self.kind in ("tcpin", "tcp"):
                 self._drop_stream("connection closed by peer")
                 break
+            self.stats.reads += 1
+            self.stats.bytes_in += len(data)
+            cut = 0 <= room < len(data) and not stream
+            if room >= 0:
+                if cut:
+                    data = data[:room]
+                    self.stats.truncated_in += 1
+                room = max(0, room - len(data))
             accepted = self._parse(data)
             if accepted and self.kind == "udpin":
                 # One peer: the latest sender of an accepted message (a link is point to point; mavutil's
                 # udpin instead sends to every address it has heard from). Garbage and rejected
                 # datagrams cannot redirect our replies.
                 self._peer = (addr[0], addr[1])
-            if self.kind in ("udpin", "udpout") and self._parser.buf_len():
+            if not stream and self._parser.buf_len():
                 # MAVLink packets never span datagrams: leftovers are a truncated packet that would
-                # otherwise swallow the start of the next datagram.
-                self.stats.bad_data += 1
+                # otherwise swallow the start of the next datagram (unless we cut it: counted then).
+                self.stats.bad_data += 0 if cut else 1
                 self._parser = self._new_parser()
             messages.extend(accepted)
             if stream and 0 < len(data) < _RECV_SIZE:
@@ -528,12 +598,20 @@ class Link:
             self.recorder.flush()
         return messages
 
+    def _recv_datagram(self, sock: socket.socket) -> tuple[bytes, Any]:
+        """One datagram and its sender; on Linux also the kernel's drop count that comes with it."""
+        if _SO_RXQ_OVFL is None:
+            return sock.recvfrom(_RECV_SIZE)
+        data, ancillary, _, addr = sock.recvmsg(_RECV_SIZE, _ANCILLARY_SIZE)
+        for level, kind, value in ancillary:
+            if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(value) >= _DROP_COUNTER.size:
+                self.stats.dropped_in = _DROP_COUNTER.unpack_from(value)[0]  # the socket's total so far
+        return data, addr
+
     def _parse(self, data: bytes) -> list[Any]:
         out: list[Any] = []
-        msg = self._parser.parse_char(data)
-        while msg is not None:  # parse_char hands out one message per call: drain to None
+        for msg in self._parser.parse(data):
             self._accept_message(msg, out)
-            msg = self._parser.parse_char(b"")
         return out
 
     def _accept_message(self, msg: Any, out: list[Any]) -> None:

@@ -2,7 +2,8 @@
 
 TCP client, MAVLink 2, sysid 1 compid 1 talking to the plant's 1/200. The plant may start after the
 autopilot or restart under it (the ndido-sim launcher starts both at once), so connecting is retried
-every half second rather than failing. Commands go as HIL_ACTUATOR_CONTROLS, one per HIL_SENSOR,
+every half second rather than failing. The link packs and parses the plant's messages with
+mavlink_bridge.struct_codec (pymavlink for the rest). Commands go as HIL_ACTUATOR_CONTROLS, one per HIL_SENSOR,
 with the tick's time_usec: controls[0..5] each surface's command over its position limit,
 controls[6] thrust over the engine's maximum, mode SAFETY_ARMED | HIL_ENABLED (HIL_ENABLED alone
 when disarmed).
@@ -11,6 +12,7 @@ when disarmed).
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -19,9 +21,11 @@ from autopilot.vehicle.vehicle_config import TrimCondition
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.identities import AUTOPILOT_COMPONENT, AUTOPILOT_SYSTEM, PLANT_COMPONENT, PLANT_SYSTEM
 from mavlink_bridge.link import Link, LinkError, NoPeerError
+from mavlink_bridge.struct_codec import PLANT_CODEC
 
 RETRY_S = 0.5
-N_CONTROLS = 16
+ACTUATOR_CONTROLS = PLANT_CODEC["HIL_ACTUATOR_CONTROLS"]
+N_CONTROLS = ACTUATOR_CONTROLS.array_length("controls")
 
 log = logging.getLogger("ndido.autopilot")
 
@@ -60,6 +64,7 @@ class PlantLink:
                 source_component=AUTOPILOT_COMPONENT,
                 allow_remote=self.allow_remote,
                 connect_timeout=RETRY_S,
+                codec=PLANT_CODEC,
             )
         except LinkError:
             return False
@@ -72,10 +77,14 @@ class PlantLink:
         return self.link.receive() if self.link is not None else []
 
     def send(self, msg: Any) -> bool:
+        return self._send(Link.send, msg)
+
+    def _send(self, method: Callable[..., None], *args: Any) -> bool:
+        """method(link, *args) on the live link; False when there is none (or it went)."""
         if self.link is None:
             return False
         try:
-            self.link.send(msg)
+            method(self.link, *args)
         except NoPeerError:
             return False
         return True
@@ -83,12 +92,12 @@ class PlantLink:
     def send_actuators(
         self, time_usec: int, command: np.ndarray, limits: np.ndarray, thrust_max: float, armed: bool
     ) -> bool:
-        c = self._controls
+        c, u, lim = self._controls, command.tolist(), limits.tolist()  # Python floats: cheaper than numpy scalars
         for j in range(6):
-            c[j] = float(command[j] / limits[j])
-        c[6] = float(command[6] / thrust_max)
+            c[j] = u[j] / lim[j]
+        c[6] = u[6] / thrust_max
         mode = mavlink.MAV_MODE_FLAG_HIL_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-        return self.send(mavlink.MAVLink_hil_actuator_controls_message(time_usec, c, mode, 0))
+        return self._send(Link.send_fields, ACTUATOR_CONTROLS, (time_usec, c, mode, 0))
 
     def send_reset(self, condition: TrimCondition) -> bool:
         """Forward MAV_CMD_NDIDO_RESET with the condition resolved (explicit numbers, no 'default' zeros)."""

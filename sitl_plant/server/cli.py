@@ -18,6 +18,7 @@ from typing import TextIO
 import mavlink_bridge  # noqa: F401 - MAVLink 2 for the whole process, before anything imports mavutil
 from mavlink_bridge.identities import PLANT_COMPONENT, PLANT_PORT, PLANT_SYSTEM
 from mavlink_bridge.link import LOOPBACK, Link, LinkError, check_address
+from mavlink_bridge.struct_codec import PLANT_CODEC
 from mavlink_bridge.tlog import SITL_FLUSH_DELAY_S, TlogRecorder
 from ndido_process.cli_arguments import nonnegative_int, port_number, speed_factor
 from ndido_process.realtime import use_realtime_scheduling
@@ -157,6 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 source_component=PLANT_COMPONENT,
                 allow_remote=args.allow_remote,
                 recorder=recorder,
+                codec=PLANT_CODEC,  # the plant link's messages packed and parsed by struct, not pymavlink
             )
         except OSError as exc:
             log(f"cannot listen on {host}:{args.port}: {exc}")

@@ -34,6 +34,7 @@ from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.identities import PLANT_COMPONENT, PLANT_SYSTEM
 from mavlink_bridge.link import Link, NoPeerError
 from mavlink_bridge.statustext import StatusTextSender
+from mavlink_bridge.struct_codec import PLANT_CODEC
 from ndido_process.realtime import GarbageSchedule, spin_until, wait_timeout
 from ndido_process.stop_flag import StopFlag
 from sitl_plant.sensors import SAMPLE_PERIOD_S
@@ -63,6 +64,10 @@ from sitl_plant.trim import TrimError
 EXIT_OK = 0
 EXIT_DISCONNECTED = 3
 FIELDS_UPDATED_ALL = 0x1FFF  # HIL_SENSOR: accel, gyro, mag, abs/diff pressure, pressure alt, temperature
+NO_MAGNETOMETER = (0.0, 0.0, 0.0)  # HIL_SENSOR x/y/zmag (gauss): the plant has none
+VANE_ANGLES = PLANT_CODEC["NDIDO_VANE_ANGLES"]
+STATE_QUATERNION = PLANT_CODEC["HIL_STATE_QUATERNION"]
+SENSOR = PLANT_CODEC["HIL_SENSOR"]
 POLL_S = 0.05  # longest wait between checks of the stop flag and the connection
 REBASE_LAG_S = 0.2  # pacing: when this far behind the wall-clock schedule, restart it instead of bursting
 
@@ -99,14 +104,6 @@ class PlantServer:
         self._warned_state = False
         self._texts = StatusTextSender()
         self.garbage = GarbageSchedule()
-        # Message objects reused every tick: only their fields change.
-        self._vane = mavlink.MAVLink_ndido_vane_angles_message(0, 0.0, 0.0)
-        self._state = mavlink.MAVLink_hil_state_quaternion_message(
-            0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
-        )
-        self._sensor = mavlink.MAVLink_hil_sensor_message(
-            0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, FIELDS_UPDATED_ALL, 0
-        )
 
     # --- main loops ---------------------------------------------------------------------------
 
@@ -192,28 +189,43 @@ class PlantServer:
     def _send_tick(self) -> None:
         p = self.plant
         f, i, t = p.wire_f, p.wire_i, p.time_usec
-        vane, state, sensor = self._vane, self._state, self._sensor
-        vane.time_usec, vane.alpha, vane.beta = t, f[F_VANE_ALPHA], f[F_VANE_BETA]
-        state.time_usec = t
-        state.attitude_quaternion = f[F_QUAT : F_QUAT + 4]
-        state.rollspeed, state.pitchspeed, state.yawspeed = f[F_RATES : F_RATES + 3]
-        state.lat, state.lon, state.alt = i[I_LAT], i[I_LON], i[I_ALT]
-        state.vx, state.vy, state.vz = i[I_VEL : I_VEL + 3]
-        state.ind_airspeed, state.true_airspeed = i[I_IAS], i[I_TAS]
-        state.xacc, state.yacc, state.zacc = i[I_ACCEL : I_ACCEL + 3]
-        sensor.time_usec = t
-        sensor.xacc, sensor.yacc, sensor.zacc = f[F_ACCEL : F_ACCEL + 3]
-        sensor.xgyro, sensor.ygyro, sensor.zgyro = f[F_GYRO : F_GYRO + 3]
-        sensor.abs_pressure, sensor.diff_pressure = f[F_ABS_PRESSURE], f[F_DIFF_PRESSURE]
-        sensor.pressure_alt, sensor.temperature = f[F_PRESSURE_ALT], f[F_TEMPERATURE]
         link = self.link
         try:
             # One batch, one sendall: the tick reaches the autopilot in one segment, so it wakes and parses
-            # once per tick, with one system call here instead of one per packet.
+            # once per tick, with one system call here instead of one per packet. The fields go in the order
+            # of the messages' constructors (MAVLink_hil_sensor_message(time_usec, xacc, ...)).
             with link.batch():
-                link.send(vane)
-                link.send(state)
-                link.send(sensor)  # last: the tick the autopilot answers
+                link.send_fields(VANE_ANGLES, (t, f[F_VANE_ALPHA], f[F_VANE_BETA]))
+                link.send_fields(
+                    STATE_QUATERNION,
+                    (
+                        t,
+                        f[F_QUAT : F_QUAT + 4],
+                        *f[F_RATES : F_RATES + 3],
+                        i[I_LAT],
+                        i[I_LON],
+                        i[I_ALT],
+                        *i[I_VEL : I_VEL + 3],
+                        i[I_IAS],
+                        i[I_TAS],
+                        *i[I_ACCEL : I_ACCEL + 3],
+                    ),
+                )
+                link.send_fields(  # last: the tick the autopilot answers
+                    SENSOR,
+                    (
+                        t,
+                        *f[F_ACCEL : F_ACCEL + 3],
+                        *f[F_GYRO : F_GYRO + 3],
+                        *NO_MAGNETOMETER,
+                        f[F_ABS_PRESSURE],
+                        f[F_DIFF_PRESSURE],
+                        f[F_PRESSURE_ALT],
+                        f[F_TEMPERATURE],
+                        FIELDS_UPDATED_ALL,
+                        0,
+                    ),
+                )
         except NoPeerError:
             return  # the connection went; _connected() reports it, and the next client gets this tick
         self._tick_sent = True
