@@ -7,6 +7,8 @@ that a lockstep SITL period and a simulator period compute the same numbers from
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from autopilot.law import parameters as prm
@@ -60,6 +62,7 @@ class FlightControl:
         self.saturation = 0  # NDIDO_SATURATION_FLAGS of the last step
         self.limits = self.P[vp.P_SURF_LIMIT : vp.P_SURF_LIMIT + 6].copy()
         self.reach = self.P[vp.P_SURF_RATE : vp.P_SURF_RATE + 6] * CONTROL_PERIOD_S
+        self._limits, self._reach = self.limits.tolist(), self.reach.tolist()
         self.thrust_range = (float(self.P[vp.P_THRUST_MIN]), float(self.P[vp.P_THRUST_MAX]))
         self._u_prev = np.zeros(6)
 
@@ -160,10 +163,11 @@ class FlightControl:
 
     def _saturation_flags(self, integrator_held: bool) -> int:
         flags = 0
-        u = self.command
+        u = self.command.tolist()  # Python floats: a numpy scalar costs more per operation than the conversion
+        u_prev = self._u_prev.tolist()
         for j in range(6):
-            at_limit = abs(u[j]) >= self.limits[j] - _EPS
-            at_rate = abs(u[j] - self._u_prev[j]) >= self.reach[j] - _EPS
+            at_limit = abs(u[j]) >= self._limits[j] - _EPS
+            at_rate = abs(u[j] - u_prev[j]) >= self._reach[j] - _EPS
             if at_limit or at_rate:
                 flags |= 1 << j
         lo, hi = self.thrust_range
@@ -185,4 +189,4 @@ class FlightControl:
         return self.command
 
     def command_is_finite(self) -> bool:
-        return bool(np.all(np.isfinite(self.command)))
+        return all(map(math.isfinite, self.command.tolist()))

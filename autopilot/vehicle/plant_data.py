@@ -67,6 +67,7 @@ class PlantData:
 
     def __init__(self, counters: TickCounters | None = None, arrival: float = math.nan) -> None:
         self.sensors = np.zeros(N_SENSORS)
+        self._values = [0.0] * N_SENSORS  # the vector being fused, as Python floats
         self.vane: Any = None
         self.state: Any = None
         self.imu: Any = None
@@ -112,14 +113,16 @@ class PlantData:
             return
         if vane.time_usec != imu.time_usec or state.time_usec != imu.time_usec:
             self.counters.mismatched += 1  # still flown: it is the newest data there is
-        s = self.sensors
-        s[S_GYRO], s[S_GYRO + 1], s[S_GYRO + 2] = imu.xgyro, imu.ygyro, imu.zgyro
-        s[S_ACCEL], s[S_ACCEL + 1], s[S_ACCEL + 2] = imu.xacc, imu.yacc, imu.zacc
-        s[S_ALPHA], s[S_BETA] = vane.alpha, vane.beta
-        s[S_QUAT : S_QUAT + 4] = state.attitude_quaternion
-        s[S_ALTITUDE] = imu.pressure_alt
-        s[S_AIRSPEED] = airspeed_from_diff_pressure(imu.diff_pressure, imu.pressure_alt)
-        self.valid = bool(np.all(np.isfinite(s)))
+        values = self._values
+        values[S_GYRO], values[S_GYRO + 1], values[S_GYRO + 2] = imu.xgyro, imu.ygyro, imu.zgyro
+        values[S_ACCEL], values[S_ACCEL + 1], values[S_ACCEL + 2] = imu.xacc, imu.yacc, imu.zacc
+        values[S_ALPHA], values[S_BETA] = vane.alpha, vane.beta
+        values[S_QUAT : S_QUAT + 4] = state.attitude_quaternion
+        values[S_ALTITUDE] = imu.pressure_alt
+        values[S_AIRSPEED] = airspeed_from_diff_pressure(imu.diff_pressure, imu.pressure_alt)
+        # Assembled as Python floats and stored at once: one numpy call instead of one per element.
+        self.sensors[:] = values
+        self.valid = all(map(math.isfinite, values))
         if not self.valid:
             self.counters.non_finite += 1
 
