@@ -86,4 +86,4 @@ def test_timing_series_percentiles_match_numpy_to_a_bin_and_memory_is_fixed() ->
     assert timing.jitter.total.n == samples.size and timing.jitter.recent.n == samples.size - 10000
     assert timing.jitter.total.counts.nbytes == size_before  # fixed memory, however long it runs
     assert timing.overruns == 2 and timing.latency.stats_ms(since_mark=False) is None
-    assert timing.lines(since_mark=False)[0] == f"RT {samples.size} steps, 2 overruns"
+    assert timing.lines(since_mark=False)[0] == f"RT {samples.size} steps, 2 overruns (0 by the GCS link)"

@@ -1,7 +1,9 @@
 """Realtime loop timing: period jitter, deadline overruns, compute time and sensor-to-actuator latency.
 
 - jitter: how late each step started against its 10 ms deadline (the timer's lateness);
-- overruns: steps that started a whole period or more late (a period was lost);
+- overruns: steps that started a whole period or more late (a period was lost); those the GCS link caused
+  (service._gcs_held_up: a GCS pass's own work reached past the deadline) are counted apart from the rest,
+  the machine's stalls;
 - compute: the step's own time, from taking the sensors to having sent the actuators;
 - latency: from the HIL_SENSOR's arrival (its receipt by the autopilot, not the plant's send) to the
   HIL_ACTUATOR_CONTROLS answering it, only for steps that used a sensor sample not used before;
@@ -91,13 +93,17 @@ class LoopTiming:
         self.compute = Series()
         self.latency = Series()
         self.overruns = 0
+        self.gcs_overruns = 0
         self.steps = 0
         self.reused = 0
         self._overruns_mark = 0
+        self._gcs_overruns_mark = 0
         self._steps_mark = 0
         self._reused_mark = 0
 
-    def record(self, lateness_s: float, compute_s: float, latency_s: float | None, overrun: bool) -> None:
+    def record(
+        self, lateness_s: float, compute_s: float, latency_s: float | None, overrun: bool, by_gcs: bool = False
+    ) -> None:
         self.steps += 1
         self.jitter.add(lateness_s)
         self.compute.add(compute_s)
@@ -107,13 +113,18 @@ class LoopTiming:
             self.reused += 1
         if overrun:
             self.overruns += 1
+            self.gcs_overruns += by_gcs
 
     def lines(self, since_mark: bool) -> list[str]:
         """Short lines (each fits one STATUSTEXT) describing the timing."""
         steps = self.steps - (self._steps_mark if since_mark else 0)
         overruns = self.overruns - (self._overruns_mark if since_mark else 0)
+        by_gcs = self.gcs_overruns - (self._gcs_overruns_mark if since_mark else 0)
         reused = self.reused - (self._reused_mark if since_mark else 0)
-        out = [f"RT {steps} steps, {overruns} overruns", f"RT {reused} steps on a reused sample"]
+        out = [
+            f"RT {steps} steps, {overruns} overruns ({by_gcs} by the GCS link)",
+            f"RT {reused} steps on a reused sample",
+        ]
         for label, series in (("jitter", self.jitter), ("compute", self.compute), ("latency", self.latency)):
             s = series.stats_ms(since_mark)
             if s is not None:
@@ -124,5 +135,6 @@ class LoopTiming:
         for s in (self.jitter, self.compute, self.latency):
             s.mark()
         self._overruns_mark = self.overruns
+        self._gcs_overruns_mark = self.gcs_overruns
         self._steps_mark = self.steps
         self._reused_mark = self.reused

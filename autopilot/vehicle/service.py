@@ -41,6 +41,7 @@ from autopilot.law.controller import CONTROL_PERIOD_S
 from autopilot.vehicle import commander as modes
 from autopilot.vehicle.command_router import ACCEPTED, FAILED, CommandRouter
 from autopilot.vehicle.commander import FailsafeCause
+from autopilot.vehicle.gcs_budget import GCS_READ_MARGIN_S, GcsBudget
 from autopilot.vehicle.gcs_messages import GcsMessages
 from autopilot.vehicle.loop_timing import LoopTiming, phase_correction
 from autopilot.vehicle.mavlink_util import clamp_float32_fields
@@ -68,14 +69,7 @@ LOCKSTEP_FRESH_S = 1.0  # lockstep: plant data older than this is reported as ab
 # At --speed max that is several periods per sendto instead of one; at --speed 1 it delays each by 2 ms.
 # Realtime sends every period's at once: a later flush would be one more wake-up inside the timed loop.
 TELEMETRY_LINGER_S = 0.002
-# Realtime: GCS datagrams are read until this long before the control deadline, and for at most
-# GCS_READ_BUDGET_S of each period; the rest wait in the kernel's buffer, which drops what overflows. A flood
-# on the GCS port (parsing costs ~20 us a packet) must neither delay a period (one takes 1-2 ms) nor keep
-# the process busy all the time: SCHED_FIFO is throttled at 95 % of the CPU (sched_rt_runtime_us), which
-# would cost the loop 5 % of its periods.
-GCS_READ_MARGIN_S = 0.003
-GCS_READ_BUDGET_S = 0.004
-GCS_READS_PER_PASS = 16  # datagrams read, then handled, per pass of the loop: handling counts in the budget
+GCS_DROP_REPORT_S = 10.0  # at most one STATUSTEXT (and log line) this often about GCS datagrams dropped
 
 # Every message type the service acts on from a GCS (what the fuzzers aim at): the rest is dropped.
 GCS_MESSAGE_TYPES = ("HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", *PARAM_MESSAGE_TYPES, *GcsMessages.HANDLERS)
@@ -137,7 +131,11 @@ class AutopilotService:
         self._last_used_seq = 0
         self._last_tick_wall = -math.inf
         self._gcs_back_reported = True
-        self._gcs_read_s = 0.0  # realtime: time spent reading the GCS link in the current period
+        self.gcs_budget = GcsBudget()  # GCS input per period: autopilot/vehicle/gcs_budget.py
+        # The last GCS pass: (start, end, CPU seconds), to tell an overrun it caused from a stall of the machine.
+        self._gcs_pass = (-math.inf, -math.inf, 0.0)
+        self._drops_reported = 0  # GCS datagrams dropped as of the last report
+        self._next_drop_report = 0.0
         self._error_log_budget = 20  # tracebacks logged for bad input before going quiet
         self._started = time.monotonic()
         self._samples_mark = (0, 0)  # (lost, expected) at the last timing report
@@ -187,18 +185,28 @@ class AutopilotService:
         limit = self.vehicle.failsafe.plant_timeout_s if self.realtime else LOCKSTEP_FRESH_S
         return self.plant.connected and self.vehicle.plant_data.age(time.monotonic()) <= limit
 
+    @property
+    def gcs_dropped(self) -> int:
+        """GCS datagrams dropped: by the kernel (its receive buffer full while the loop kept to its budget) and
+        cut at the budget's byte limit."""
+        return self.gcs.stats.dropped_in + self.gcs.stats.truncated_in
+
     def link_status(self) -> LinkStatus:
         """The links' and the loop's figures for SYS_STATUS and HEARTBEAT, as they are now."""
         gcs, counters = self.gcs.stats, self.vehicle.plant_data.counters
+        # Dropped over all links (MAVLink's definition of drop_rate_comm): plant samples lost and GCS datagrams
+        # dropped, of the samples expected and the datagrams that reached the socket.
+        dropped = counters.samples_lost + self.gcs_dropped
+        arrived = counters.samples_expected + gcs.reads + gcs.dropped_in
         return LinkStatus(
             plant_data_fresh=self.plant_data_fresh,
             load=self.last_compute_s / CONTROL_PERIOD_S,
-            errors_comm=gcs.bad_data + gcs.unknown + gcs.rejected + self._content_errors,
+            errors_comm=gcs.bad_data + gcs.unknown + gcs.rejected + self._content_errors + self.gcs_dropped,
             rejected_signature=gcs.rejected,
             plant_errors=self.plant.bad_data + self._plant_content_errors,
             overruns=self.timing.overruns,
             non_finite=counters.incomplete + counters.non_finite,
-            plant_drop_rate=round(10000 * counters.lost_fraction),
+            drop_rate=round(10000 * dropped / arrived) if arrived else 0,
         )
 
     # --- the loop -------------------------------------------------------------------------------
@@ -211,6 +219,8 @@ class AutopilotService:
         next_heartbeat = time.monotonic()
         next_report = time.monotonic() + self.options.timing_report_s
         deadline = time.monotonic() + CONTROL_PERIOD_S
+        budget = self.gcs_budget
+        budget.renew(time.monotonic(), deadline - GCS_READ_MARGIN_S if self.realtime else math.inf)
         while not self._stop:
             now = time.monotonic()
             if self.plant.ensure(now):
@@ -218,15 +228,19 @@ class AutopilotService:
             wait = IDLE_WAIT_S
             if self.realtime:
                 wait = wait_timeout(deadline, now, wait)  # wakes just before the deadline, to spin the rest
+            else:
+                budget.renew_if_due(now)
             held = self.gcs.held_deadline
             if held is not None:
                 wait = min(wait, max(0.0, held - now))
-            gcs_open = not self.realtime or self._gcs_read_s < GCS_READ_BUDGET_S
+            gcs_open = budget.open(now)
+            if not gcs_open:
+                wait = min(wait, max(0.0, budget.renews_at - now))  # realtime: the step renews it first
             plant_ready, gcs_ready = self._wait(wait, gcs_open)
-            if plant_ready:
+            if plant_ready:  # first: the plant exchange and the control step
                 self._service_plant()
             if gcs_ready:
-                self._service_gcs_within_budget(deadline)
+                self._service_gcs()
             now = time.monotonic()
             held = self.gcs.held_deadline
             if held is not None and now >= held:
@@ -235,7 +249,7 @@ class AutopilotService:
                 now = spin_until(deadline)  # returns at once unless the deadline is within the spin margin
                 if now >= deadline:
                     deadline = self._realtime_tick(now, deadline)
-                    self._gcs_read_s = 0.0
+                    budget.renew(time.monotonic(), deadline - GCS_READ_MARGIN_S)
                     self.garbage.collect()  # the idle point: the next sample is most of a period away
             if now >= next_heartbeat:
                 next_heartbeat = max(next_heartbeat + HEARTBEAT_PERIOD_S, now)
@@ -271,30 +285,54 @@ class AutopilotService:
                 self._plant_content_errors += 1
                 self._log_exception("plant message %s", msg.get_type())
 
-    def _service_gcs_within_budget(self, deadline: float) -> None:
-        if not self.realtime:
-            self._service_gcs()
-            return
-        start = time.monotonic()
-        self._service_gcs(
-            min(deadline - GCS_READ_MARGIN_S, start + GCS_READ_BUDGET_S - self._gcs_read_s), GCS_READS_PER_PASS
-        )
-        self._gcs_read_s += time.monotonic() - start
-
-    def _service_gcs(self, read_until: float | None = None, max_reads: int = 1024) -> None:
-        for msg in self.gcs.receive(read_until, max_reads):
-            try:
-                self._on_gcs_message(msg)
-            except Exception:
-                self._content_errors += 1  # malformed content: counted with the bad packets
-                self._log_exception("GCS message %s", msg.get_type())
+    def _service_gcs(self) -> None:
+        """Read and handle GCS datagrams one at a time while the period's budget lasts (gcs_budget.py)."""
+        budget, stats = self.gcs_budget, self.gcs.stats
+        start = now = time.monotonic()
+        cpu = time.thread_time() if self.realtime else 0.0
+        while budget.open(now):
+            reads, nbytes = stats.reads, stats.bytes_in
+            messages = self.gcs.receive(max_reads=1, max_bytes=budget.nbytes)
+            if stats.reads == reads:
+                break  # nothing more in the socket
+            for msg in messages:
+                try:
+                    self._on_gcs_message(msg)
+                except Exception:
+                    self._content_errors += 1  # malformed content: counted with the bad packets
+                    self._log_exception("GCS message %s", msg.get_type())
+            later = time.monotonic()
+            budget.spend(1, min(stats.bytes_in - nbytes, budget.nbytes), later - now)
+            now = later
+        if self.realtime:
+            self._gcs_pass = (start, now, time.thread_time() - cpu)
 
     def _heartbeat(self, now: float) -> None:
         self.send_gcs(self.builder.heartbeat())
         if now - self._last_tick_wall > HEARTBEAT_PERIOD_S:
             self.send_gcs(self.builder.sys_status())  # no periods flown: SYS_STATUS rides on the heartbeat
 
+    def _report_gcs_drops(self, now: float) -> None:
+        """A STATUSTEXT (and log line) when GCS datagrams were dropped, at most every GCS_DROP_REPORT_S."""
+        dropped = self.gcs_dropped
+        if dropped == self._drops_reported or now < self._next_drop_report:
+            return
+        self.statustext(
+            mavlink.MAV_SEVERITY_WARNING,
+            f"GCS link over its budget: {dropped - self._drops_reported} datagrams dropped",
+        )
+        self._drops_reported = dropped
+        self._next_drop_report = now + GCS_DROP_REPORT_S
+
+    def _gcs_line(self) -> str:
+        g = self.gcs.stats
+        return (
+            f"GCS datagrams read {g.reads}, dropped {self.gcs_dropped} ({g.dropped_in} by the kernel, "
+            f"{g.truncated_in} cut at the budget)"
+        )
+
     def _housekeeping(self, now: float) -> None:
+        self._report_gcs_drops(now)
         vehicle = self.vehicle
         req = vehicle.resets.timed_out(now)
         if req is not None:
@@ -384,6 +422,8 @@ class AutopilotService:
     def _stream_telemetry(self) -> None:
         due = self.scheduler.due(self.clock.time_us)
         runner = self.vehicle.runner
+        if not due and not runner.changed:
+            return  # most periods at the default rates: no batch to open
         # The period's messages in one datagram: one sendto instead of one per stream, which at 100 Hz of
         # three streams was the largest cost of a lockstep period (and in lockstep, several periods' at once).
         with (
@@ -420,10 +460,17 @@ class AutopilotService:
         compute = self._control_period()
         latency = time.monotonic() - data.arrival if fresh_data else None
         self._last_used_seq = data.seq
-        self.timing.record(lateness, compute, latency, overrun)
+        self.timing.record(lateness, compute, latency, overrun, overrun and self._gcs_held_up(deadline))
         if fresh_data:
             next_deadline += phase_correction(next_deadline, data.arrival, CONTROL_PERIOD_S)
         return next_deadline
+
+    def _gcs_held_up(self, deadline: float) -> bool:
+        """Whether the GCS link made the step due at `deadline` late: a GCS pass was under way at the deadline
+        and its own work (CPU time) reached past it. A pass the machine stalled (little CPU time for its wall
+        time) leaves the lateness to the machine."""
+        start, end, cpu = self._gcs_pass
+        return start < deadline <= end and start + cpu >= deadline
 
     # --- GCS side -------------------------------------------------------------------------------
 
@@ -458,6 +505,7 @@ class AutopilotService:
             f"GCS bad {self.gcs.stats.bad_data}, unknown {self.gcs.stats.unknown}, rejected {self.gcs.stats.rejected}"
         )
         lines.append(self._samples_line(since_mark=False))
+        lines.append(self._gcs_line())
         return lines
 
     def close(self) -> None:

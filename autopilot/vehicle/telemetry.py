@@ -103,12 +103,12 @@ class LinkStatus:
 
     plant_data_fresh: bool = False
     load: float = 0.0  # the last period's compute time as a fraction of the period
-    errors_comm: int = 0  # GCS packets we could not use: bad bytes, unknown IDs, bad signatures, bad content
+    errors_comm: int = 0  # GCS packets not used: bad bytes, unknown IDs, bad signatures, bad content, dropped
     rejected_signature: int = 0
     plant_errors: int = 0
     overruns: int = 0
     non_finite: int = 0
-    plant_drop_rate: int = 0  # plant samples lost of those expected, c% (0.01 %), SYS_STATUS drop_rate_comm
+    drop_rate: int = 0  # c% (0.01 %) dropped over both links: plant samples lost, GCS datagrams dropped
 
 
 class TelemetryBuilder:
@@ -177,7 +177,7 @@ class TelemetryBuilder:
             0xFFFF,  # voltage_battery: not sent
             -1,
             -1,
-            min(c.plant_drop_rate, 10000),  # drop_rate_comm: plant samples lost (PlantData's counters)
+            min(c.drop_rate, 10000),  # drop_rate_comm: plant samples lost and GCS datagrams dropped
             min(c.errors_comm, 0xFFFF),
             min(c.rejected_signature, 0xFFFF),  # errors_count1: GCS packets with a missing or bad signature
             min(c.plant_errors, 0xFFFF),  # errors_count2: plant packets that did not parse
