@@ -1,10 +1,11 @@
 """Bad MAVLink traffic for the fuzz tests: generators of malformed frames and extreme-valued messages, and a
 UDP flooder run as its own process (``python tests/link_fuzz.py --port P --kind K --seconds S``).
 
-The flooder is a separate process, not a thread of the test, so that its sending competes with the autopilot
-for a CPU core as a real second sender would, and never for the test's GIL (the fake plant and the measuring
-GCS are threads of the test process). It sends as fast as one Python process can (the kernel drops what the
-autopilot cannot read: that is the highest rate the link sustains) and prints a JSON line of what it sent.
+The flooder is a separate process, not a thread of the test, so that it never competes for the test's GIL (the
+fake plant and the measuring GCS are threads of the test process). It sends as fast as one Python process can,
+or at --rate (the kernel drops what the autopilot does not read), and prints a JSON line of what it sent. The
+tests run it with --nice 19: an attacker's CPU is not the vehicle's, and on a 2-core machine already loaded a
+flooder at normal priority would take the CPU the loop being measured needs.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import random
 import socket
 import sys
@@ -168,11 +170,13 @@ GENERATORS: dict[str, Callable[[Encoder, random.Random], bytes]] = {
 BAD_KINDS = ("random", "truncated", "oversized", "bitflip", "crc-extra")  # never a valid packet
 
 
-def flood(port: int, kinds: list[str], seconds: float, seed: int, pool_size: int = 2000) -> dict[str, Any]:
+def flood(
+    port: int, kinds: list[str], seconds: float, seed: int, pool_size: int = 2000, rate: float = 0.0
+) -> dict[str, Any]:
     """Send datagrams of the given kinds round-robin to 127.0.0.1:port for `seconds`; the counts sent.
 
-    The datagrams are generated beforehand (pool_size per kind) so that the send loop runs at the socket's
-    rate, not the generators'."""
+    rate: datagrams per second (0: as fast as this process sends). The datagrams are generated beforehand
+    (pool_size per kind) so that the send loop runs at the socket's rate, not the generators'."""
     rng = random.Random(seed)
     enc = Encoder()
     pools = {k: [GENERATORS[k](enc, rng) for _ in range(pool_size)] for k in kinds}
@@ -182,7 +186,10 @@ def flood(port: int, kinds: list[str], seconds: float, seed: int, pool_size: int
     dropped, i = 0, 0
     start = time.monotonic()
     end = start + seconds
-    while time.monotonic() < end:
+    while (now := time.monotonic()) < end:
+        if rate > 0.0 and i > (now - start) * rate:
+            time.sleep(min(end - now, (i - (now - start) * rate) / rate))  # ahead of the schedule
+            continue
         for _ in range(64):  # the clock read costs more than a send: check it every 64
             kind = kinds[i % len(kinds)]
             try:
@@ -193,7 +200,9 @@ def flood(port: int, kinds: list[str], seconds: float, seed: int, pool_size: int
             i += 1
     sock.close()
     elapsed = time.monotonic() - start
-    return {"sent": sent, "total": sum(sent.values()), "seconds": elapsed, "rate": sum(sent.values()) / elapsed}
+    total = sum(sent.values())
+    # start: time.monotonic() when sending began (CLOCK_MONOTONIC, the same in every process of the machine)
+    return {"sent": sent, "total": total, "start": start, "seconds": elapsed, "rate": total / elapsed}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -202,8 +211,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--kind", action="append", choices=sorted(GENERATORS), required=True)
     p.add_argument("--seconds", type=float, default=3.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rate", type=float, default=0.0, help="datagrams per second (default 0: as fast as it goes)")
+    p.add_argument("--nice", type=int, default=0, help="lower this process's priority by N first (os.nice)")
     args = p.parse_args(argv)
-    print(json.dumps(flood(args.port, args.kind, args.seconds, args.seed)), flush=True)
+    if args.nice:
+        os.nice(args.nice)
+    print(json.dumps(flood(args.port, args.kind, args.seconds, args.seed, rate=args.rate)), flush=True)
     return 0
 
 

@@ -99,8 +99,9 @@ def test_realtime_plant_sigkill_fails_safe_within_100ms_and_a_restarted_plant_is
         )
         # The age counts from the last sample's arrival, up to a period before the kill: detection is the
         # timeout plus at most one loop wake-up (the loop wakes at least once a period), plus a few periods
-        # for late wake-ups on a loaded machine (measured 102-112 ms with another suite on both cores).
-        assert PLANT_TIMEOUT_MS < age_ms <= PLANT_TIMEOUT_MS + 5 * ONE_PERIOD_MS
+        # for late wake-ups on a loaded machine (measured 100-112 ms with another suite on both cores). The
+        # text gives whole milliseconds, so an age just past the timeout reads as the timeout itself.
+        assert PLANT_TIMEOUT_MS <= age_ms <= PLANT_TIMEOUT_MS + 5 * ONE_PERIOD_MS
         assert wall <= DETECTION_WALL_S
         assert gcs.wait_statustext("aborted", 2.0) is not None  # the maneuver it was flying
 

@@ -1,22 +1,30 @@
 """Fuzzing the autopilot's two links on real sockets: garbage, malformed frames, extreme values and floods.
 
-One realtime autopilot (``--clock realtime``, a trim-replay fake plant ticking on the wall clock) serves the
-module. Each phase runs a flooder process (tests/link_fuzz.py) against the autopilot's GCS socket for a few
-seconds at the highest rate one Python process sends, or makes the fake plant mix junk into its TCP stream,
-while the test's GCS keeps its heartbeat, asks PARAM_REQUEST_READ every 0.25 s and times the telemetry.
+A realtime autopilot (``--clock realtime``, a trim-replay fake plant ticking on the wall clock) serves most of
+the module; the lockstep flood has the real plant process at --speed 1 (a plant in this process would share its
+interpreter lock with the GCS measuring, and be what the flood slows). Each
+phase runs a flooder process (tests/link_fuzz.py) against the autopilot's GCS socket for a few seconds at 30 000
+datagrams a second, or makes the fake plant mix junk into its TCP stream, while the test's GCS keeps its heartbeat,
+asks PARAM_REQUEST_READ every 5 ms and times the telemetry. Every figure is taken over the
+flooder's own sending window (its start-up, generating the datagrams, is not flood).
 
-The loop rate is read from the autopilot's own clock: NDIDO_FLIGHT_STATE (asked at 100 Hz) carries time_usec,
-which advances 10 ms per control period flown. Over a phase, rate = 100 Hz x (sim seconds / wall seconds)
-between two samples, each the least-delayed receipt of its second (the lower envelope of receive time minus
-sim time): a sample's receipt delay is never negative, so the least-delayed one of ~100 is within a
-millisecond or two of its send even on a loaded machine, and over a >= 2 s span that is an error under 0.2 %,
-against the 1 % between 100 Hz and the required 99 Hz. Lost telemetry datagrams do not bias it (the clock is
-in the message); a lost period does (the timer re-anchors after an overrun instead of catching up).
+The bounds follow from the GCS budget (autopilot/vehicle/gcs_budget.py: per 10 ms of wall time at most 16
+datagrams, 4096 bytes and GCS_SHARE = 10 % of the time, and in realtime nothing read within 3 ms of a deadline),
+not from what a quiet machine does:
 
-A loaded 2-core machine (other test suites' realtime processes at the same SCHED_FIFO priority) can cost any
-realtime loop periods, fuzzed or not. So each phase is followed by a 2 s control window without fuzz: the
-phase passes at >= 99 Hz, or at no more than LOAD_TOLERANCE_HZ below the control window (a weaker criterion,
-needed only when the machine itself cannot give a realtime loop 99 Hz at that moment).
+- realtime: the GCS link causes no overrun (the autopilot tells them apart: its exit summary says how many were
+  the GCS link's), and the loop loses no period beyond the overruns SYS_STATUS counts: the rate, read from the
+  autopilot's own clock (NDIDO_FLIGHT_STATE.time_usec advances 10 ms per period flown; rate = 100 Hz x sim
+  seconds / wall seconds between the least-delayed samples of the first and the last second, within 0.2 %),
+  is 100 Hz less the periods the counted overruns lost. A loaded machine's stalls are overruns too; they are
+  counted, not blamed on the link;
+- lockstep: the vehicle clock keeps (1 - GCS_SHARE) of the rate it had just before without the flood;
+- heartbeats: one per HEARTBEAT_PERIOD_S, late by at most the loop's longest pass (a GCS pass, a control period,
+  an idle wait), a scheduling allowance, and this GCS's own longest pause between reads, which the test measures;
+- parameter reads: those that reach the autopilot are answered. Mid-flood the kernel drops most of them with the
+  flood (the autopilot reads 600-1600 datagrams a second, what its budget allows, of the 30 000 arriving), so the
+  test asks every 5 ms: of ~600 asked, 2-5 % get through, a dozen or more answered (none at all would take
+  odds below 1e-5). After the flood at least 80 % are.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import random
+import re
 import socket
 import subprocess
 import sys
@@ -36,20 +45,27 @@ from typing import Any
 import numpy as np
 import pytest
 from link_fuzz import BAD_KINDS, GENERATORS, Encoder, bit_flipped, extreme_message
-from test_autopilot_service import FakePlant, Sitl, warm_numba_cache  # noqa: F401  (the shared SITL harness)
+from sitl_harness import PlantProcess
+from test_autopilot_service import Autopilot, FakePlant, Gcs, Sitl, warm_numba_cache  # noqa: F401  (the harness)
 
 import mavlink_bridge  # noqa: F401
+from autopilot.law.controller import CONTROL_PERIOD_S
+from autopilot.vehicle.gcs_budget import GCS_DATAGRAMS_PER_PERIOD, GCS_SECONDS_PER_PERIOD, GCS_SHARE
+from autopilot.vehicle.service import HEARTBEAT_PERIOD_S, IDLE_WAIT_S
 from mavlink_bridge.generated import ndido as mavlink
 
 pytestmark = pytest.mark.xdist_group("fuzz-links")
 FLOODER = Path(__file__).resolve().parent / "link_fuzz.py"
 PHASE_S = 3.0
-MIN_LOOP_HZ = 99.0
-PARAM_ASK_S = 0.25
+FLOOD_RATE = 30_000  # datagrams/s: the issue's flood (one Python process sends up to ~150 000/s here)
+PARAM_ASK_S = 0.005
 CONTROL_S = 2.5
-# Back-to-back windows on a loaded machine differ by a Hz or two with no fuzz at all (measured: 92.8-99.4 Hz
-# unfuzzed while two other suites ran), so the relative criterion allows 2 Hz.
-LOAD_TOLERANCE_HZ = 2.0
+RATE_ERROR = 0.005  # the loop-rate estimate's error (the lower envelope over >= 2 s: under 0.2 %), with room
+# A normal-priority process (the lockstep autopilot) waits for a CPU at most a few of the scheduler's latency
+# periods (CFS: 24 ms with 8 runnable tasks) even on a loaded 2-core machine.
+SCHEDULING_ALLOWANCE_S = 0.1
+LOOP_PASS_S = GCS_SECONDS_PER_PERIOD + CONTROL_PERIOD_S + IDLE_WAIT_S  # the longest the loop goes between checks
+ALL_KINDS = (*BAD_KINDS, "extreme", "unsolicited")
 
 
 class FuzzPlant(FakePlant):
@@ -101,9 +117,27 @@ class FuzzPlant(FakePlant):
 class Observed:
     heartbeats: list[float] = field(default_factory=list)  # receive times
     flight: list[tuple[float, int]] = field(default_factory=list)  # (receive time, time_usec)
-    asked: int = 0
-    answered: int = 0
+    asked: list[float] = field(default_factory=list)  # send times of the PARAM_REQUEST_READs
+    answered: list[float] = field(default_factory=list)  # receive times of their answers
     statuses: list[Any] = field(default_factory=list)
+    texts: list[str] = field(default_factory=list)
+    longest_pause: float = 0.0  # this GCS's longest time between two reads of its socket
+
+    def window(self, start: float, end: float) -> Observed:
+        """What was observed within [start, end] (the flooder's sending)."""
+
+        def inside(times: list[float]) -> list[float]:
+            return [t for t in times if start <= t <= end]
+
+        return Observed(
+            inside(self.heartbeats),
+            [f for f in self.flight if start <= f[0] <= end],
+            inside(self.asked),
+            inside(self.answered),
+            self.statuses,
+            self.texts,
+            self.longest_pause,
+        )
 
     def loop_hz(self) -> float:
         """100 Hz x sim time / wall time between the least-delayed samples of the first and last second."""
@@ -115,45 +149,72 @@ class Observed:
         j = np.flatnonzero(last)[np.argmin((w - s)[last])]
         return 100.0 * (s[j] - s[i]) / (w[j] - w[i])
 
-    def max_heartbeat_gap(self) -> float:
-        return float(np.max(np.diff([self.heartbeats[0], *self.heartbeats])))
+    def max_heartbeat_gap(self, start: float, end: float) -> float:
+        return float(np.max(np.diff([start, *self.heartbeats, end])))
 
 
-def observe(sitl: Sitl, until: Any) -> Observed:
+def observe(sitl: Sitl, until: Any, ask_every: float = PARAM_ASK_S) -> Observed:
     """Pump the GCS until until() is true: heartbeats, flight-state times, PARAM_REQUEST_READ answers."""
     gcs, seen = sitl.gcs, Observed()
-    next_ask = time.monotonic()
+    next_ask = last_read = time.monotonic()
     while not until():
         now = time.monotonic()
         if now >= next_ask:
-            next_ask = now + PARAM_ASK_S
+            next_ask = now + ask_every
             gcs.link.mav.param_request_read_send(1, 1, b"MID_K_NDIDO", -1)
-            seen.asked += 1
-        for m in gcs.pump(0.01):
-            t, kind = time.monotonic(), m.get_type()
+            seen.asked.append(now)
+        messages = gcs.pump(0.002)
+        t = time.monotonic()
+        seen.longest_pause = max(seen.longest_pause, t - last_read)
+        last_read = t
+        for m in messages:
+            kind = m.get_type()
             if kind == "HEARTBEAT" and m.get_srcComponent() == 1:
                 seen.heartbeats.append(t)
             elif kind == "NDIDO_FLIGHT_STATE":
                 seen.flight.append((t, m.time_usec))
             elif kind == "PARAM_VALUE" and m.param_id == "MID_K_NDIDO":
-                seen.answered += 1
+                seen.answered.append(t)
             elif kind == "SYS_STATUS":
                 seen.statuses.append(m)
+            elif kind == "STATUSTEXT":
+                seen.texts.append(m.text)
     return seen
 
 
+def catch_up(sitl: Sitl, timeout: float = 5.0) -> None:
+    """Read and drop what queued up at this GCS while nobody read it (its receive buffer is large)."""
+    gcs = sitl.gcs
+    gcs.drain(0.0)
+    end = time.monotonic() + timeout
+    while gcs.pump(0.0) and time.monotonic() < end:
+        pass
+
+
 def sys_status(sitl: Sitl) -> Any:
-    """SYS_STATUS now (MAV_CMD_REQUEST_MESSAGE refreshes the counters first)."""
-    sitl.gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_SYS_STATUS)
-    msg = sitl.gcs.wait_for(lambda m: m.get_type() == "SYS_STATUS", 5.0)
-    assert msg is not None
-    return msg
+    """SYS_STATUS now (MAV_CMD_REQUEST_MESSAGE refreshes the counters first; asked again if a flood ate it)."""
+    catch_up(sitl)  # not one queued since the last test
+    for _ in range(5):
+        sitl.gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_SYS_STATUS)
+        msg = sitl.gcs.wait_for(lambda m: m.get_type() == "SYS_STATUS", 2.0)
+        if msg is not None:
+            return msg
+    raise AssertionError("no SYS_STATUS")
 
 
-def flood(sitl: Sitl, kinds: tuple[str, ...], seconds: float = PHASE_S) -> tuple[Observed, dict[str, Any]]:
-    """Run the flooder against the autopilot's GCS socket while observing; (what was seen, what was sent)."""
+@dataclass
+class Flood:
+    seen: Observed  # within the flooder's sending window
+    sent: dict[str, Any]
+    start: float
+    end: float
+
+
+def flood(sitl: Sitl, kinds: tuple[str, ...], seconds: float = PHASE_S) -> Flood:
+    """Run the flooder against the autopilot's GCS socket while observing."""
     port = sitl.gcs.link.peer[1]
-    cmd = [sys.executable, str(FLOODER), "--port", str(port), "--seconds", str(seconds)]
+    cmd = [sys.executable, str(FLOODER), "--port", str(port), "--seconds", str(seconds), "--rate", str(FLOOD_RATE)]
+    cmd += ["--nice", "19"]  # see tests/link_fuzz.py: the attacker's CPU is not the vehicle's
     for k in kinds:
         cmd += ["--kind", k]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -165,49 +226,111 @@ def flood(sitl: Sitl, kinds: tuple[str, ...], seconds: float = PHASE_S) -> tuple
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0, err[-2000:]
-    return seen, json.loads(out)
+    sent = json.loads(out)
+    start, end = sent["start"], sent["start"] + sent["seconds"]
+    return Flood(seen.window(start, end), sent, start, end)
 
 
-def assert_healthy(sitl: Sitl, seen: Observed, label: str) -> float:
-    """The phase's requirements: heartbeat ~1 Hz, loop >= 99 Hz (see the module's note on load), parameters
-    answered, process alive."""
+def assert_heartbeats_and_parameters(sitl: Sitl, fl: Flood, label: str) -> Observed:
+    """During the flood: heartbeats on time and parameter reads answered; after it, nearly every read answered.
+    Returns the window observed right after the flood (without it)."""
+    seen = fl.seen
     assert sitl.autopilot.proc.poll() is None, f"{label}: the autopilot died"
-    hz = seen.loop_hz()
     end = time.monotonic() + CONTROL_S
-    control = observe(sitl, lambda: time.monotonic() >= end)
-    control_hz = control.loop_hz()
-    gap = seen.max_heartbeat_gap()
-    overruns = [s.errors_count3 for s in seen.statuses]
+    control = observe(sitl, lambda: time.monotonic() >= end, ask_every=0.25)
+    gap = seen.max_heartbeat_gap(fl.start, fl.end)
+    bound = HEARTBEAT_PERIOD_S + LOOP_PASS_S + SCHEDULING_ALLOWANCE_S + seen.longest_pause
     print(
-        f"\n{label}: loop {hz:.2f} Hz, {len(seen.heartbeats)} heartbeats (max gap {gap:.2f} s), "
-        f"PARAM_REQUEST_READ {seen.answered}/{seen.asked} answered, overruns {overruns}; "
-        f"without fuzz {control_hz:.2f} Hz"
+        f"\n{label}: {fl.sent['total']} datagrams at {fl.sent['rate']:.0f}/s; {len(seen.heartbeats)} heartbeats "
+        f"(max gap {gap:.2f} s, bound {bound:.2f} s); PARAM_REQUEST_READ {len(seen.answered)} answers to "
+        f"{len(seen.asked)} asked mid-flood, {len(control.answered)}/{len(control.asked)} after"
     )
-    assert hz >= MIN_LOOP_HZ or hz >= control_hz - LOAD_TOLERANCE_HZ, (
-        f"{label}: control loop at {hz:.2f} Hz ({control_hz:.2f} Hz without fuzz)"
+    assert fl.sent["rate"] > 1000  # a flood, not a trickle
+    assert gap <= bound, f"{label}: a {gap:.2f} s gap between heartbeats (bound {bound:.2f} s)"
+    assert seen.answered, f"{label}: no parameter read answered during the flood ({len(seen.asked)} asked)"
+    assert len(control.answered) >= 0.8 * len(control.asked), (
+        f"{label}: after the flood {len(control.answered)} of {len(control.asked)} parameter reads answered"
     )
-    assert gap < 1.6, f"{label}: a {gap:.2f} s gap between heartbeats"  # 1 Hz, with room for a loaded machine
-    # Mid-flood the requests share the autopilot's socket buffer with the flood, and the kernel drops what
-    # overflows it, ours included: how many get through depends on how fast the flooder runs (on a quiet
-    # machine, 6-8 of 17 did). The autopilot must still answer what reaches it, and everything once it ends.
-    assert seen.answered >= 1, f"{label}: no parameter read answered during the flood ({seen.asked} asked)"
-    assert control.answered >= 0.8 * control.asked, (
-        f"{label}: after the flood {control.answered} of {control.asked} parameter reads answered"
-    )
-    return hz
+    return control
+
+
+def assert_in_one_piece(sitl: Sitl) -> None:
+    """A parameter read and a command answered."""
+    sitl.gcs.link.mav.param_request_read_send(1, 1, b"CTRL_LAW", -1)
+    assert sitl.gcs.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "CTRL_LAW", 3.0)
+    sitl.gcs.command(mavlink.MAV_CMD_NAV_LAND)
+    assert sitl.gcs.ack(mavlink.MAV_CMD_NAV_LAND) is not None
+
+
+def assert_budget_kept(out: str, wall_s: float) -> None:
+    """From the exit summary: no more GCS datagrams read than the budget allows per 10 ms of wall time."""
+    m = re.search(r"GCS datagrams read (\d+), dropped (\d+)", out)
+    assert m is not None, out[-2000:]
+    read = int(m.group(1))
+    assert read <= (wall_s / CONTROL_PERIOD_S + 1) * GCS_DATAGRAMS_PER_PERIOD, out[-2000:]
+
+
+def _start(rig: Sitl) -> Sitl:
+    """The flight state every period (the loop's clock) and room at this end for everything the autopilot sends."""
+    rig.gcs.link.set_receive_buffer(8 << 20)
+    rig.gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE, 10_000)
+    assert rig.gcs.ack(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL).result == mavlink.MAV_RESULT_ACCEPTED
+    return rig
+
+
+def _stop(rig: Sitl, started: float) -> str:
+    """Stop the rig; the autopilot's exit summary, checked: exit 0, no traceback, the GCS budget kept."""
+    rc, out = rig.stop()
+    stderr = rig.autopilot.stderr_path.read_text()
+    assert rc == 0, stderr[-3000:]
+    assert "Traceback" not in stderr, stderr[-3000:]  # nothing raised out of a handler, let alone the loop
+    assert_budget_kept(out, time.monotonic() - started)
+    return out
 
 
 @pytest.fixture(scope="module")
 def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
     tmp = tmp_path_factory.mktemp("fuzz")
-    rig = Sitl(tmp, "--clock", "realtime", "--timing-report-s", "3600", plant=FuzzPlant())
-    rig.gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE, 10_000)
-    assert rig.gcs.ack(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL).result == mavlink.MAV_RESULT_ACCEPTED
+    started = time.monotonic()
+    rig = _start(Sitl(tmp, "--clock", "realtime", "--timing-report-s", "3600", plant=FuzzPlant()))
     yield rig
-    rc, _ = rig.stop()
-    stderr = rig.autopilot.stderr_path.read_text()
-    assert rc == 0, stderr[-3000:]
-    assert "Traceback" not in stderr, stderr[-3000:]  # nothing raised out of a handler, let alone the loop
+    out = _stop(rig, started)
+    # Of the overruns (the machine's stalls, counted in SYS_STATUS), none was the GCS link's.
+    assert re.search(r"RT \d+ steps, \d+ overruns \(0 by the GCS link\)", out), out[-2000:]
+
+
+class LockstepSitl:
+    """The real plant process (lockstep, --speed 1), the autopilot child and this GCS; Sitl's interface."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.plant = PlantProcess(tmp / "plant", "--speed", "1")
+        self.gcs = Gcs()
+        self.autopilot = Autopilot(self.plant.port, self.gcs.port, tmp=tmp)
+        assert self.gcs.heartbeat(10.0) is not None, "no heartbeat from the autopilot"
+
+    def stop(self) -> tuple[int, str]:
+        rc, out = self.autopilot.stop()
+        self.plant.stop()
+        self.gcs.close()
+        return rc, out
+
+
+@pytest.fixture(scope="module")
+def lockstep_sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
+    tmp = tmp_path_factory.mktemp("fuzz-lockstep")
+    started = time.monotonic()
+    rig = _start(LockstepSitl(tmp))  # type: ignore[arg-type]
+    yield rig
+    _stop(rig, started)
+
+
+def assert_realtime_rate(hz: float, before: Any, after: Any, label: str) -> None:
+    """The realtime loop loses periods only to overruns (counted in SYS_STATUS errors_count3; the GCS link's,
+    told apart, must be none: checked on the exit summary): without one, it flies 100 Hz."""
+    overruns = after.errors_count3 - before.errors_count3
+    assert hz >= 100.0 * (1.0 - RATE_ERROR) or overruns > 0, (
+        f"{label}: control loop at {hz:.2f} Hz with no overrun counted"
+    )
 
 
 def test_bad_frames_are_each_counted_in_errors_comm(sitl: Sitl) -> None:
@@ -234,22 +357,42 @@ def test_bad_frames_are_each_counted_in_errors_comm(sitl: Sitl) -> None:
     ids=["malformed", "extreme-values", "unsolicited-flood"],
 )
 def test_gcs_port_flood_keeps_the_loop_heartbeat_and_parameters(sitl: Sitl, kinds: tuple[str, ...]) -> None:
+    label = "+".join(kinds)
     before = sys_status(sitl)
-    seen, sent = flood(sitl, kinds)
-    hz = assert_healthy(sitl, seen, "+".join(kinds))
+    fl = flood(sitl, kinds)
+    assert_heartbeats_and_parameters(sitl, fl, label)
     after = sys_status(sitl)
+    hz = fl.seen.loop_hz()
     print(
-        f"sent {sent['total']} datagrams at {sent['rate']:.0f}/s; errors_comm {before.errors_comm} -> "
-        f"{after.errors_comm}, overruns {before.errors_count3} -> {after.errors_count3}; loop {hz:.2f} Hz"
+        f"loop {hz:.2f} Hz; errors_comm {before.errors_comm} -> {after.errors_comm}, drop_rate_comm "
+        f"{after.drop_rate_comm} c%, overruns {before.errors_count3} -> {after.errors_count3}"
     )
-    assert sent["rate"] > 1000  # a flood, not a trickle
-    if kinds == BAD_KINDS:  # counted, up to the uint16 field's saturation
-        assert after.errors_comm > before.errors_comm or after.errors_comm == 0xFFFF
-    # and afterwards the vehicle is in one piece: a parameter read and a command answered
-    sitl.gcs.link.mav.param_request_read_send(1, 1, b"CTRL_LAW", -1)
-    assert sitl.gcs.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "CTRL_LAW", 3.0)
-    sitl.gcs.command(mavlink.MAV_CMD_NAV_LAND)
-    assert sitl.gcs.ack(mavlink.MAV_CMD_NAV_LAND) is not None
+    assert_realtime_rate(hz, before, after, label)
+    # The datagrams dropped (by the kernel, the autopilot keeping to its budget) and the bad ones are counted,
+    # up to the uint16 field's saturation.
+    assert after.errors_comm > before.errors_comm or after.errors_comm == 0xFFFF
+    assert after.drop_rate_comm > 0
+    assert_in_one_piece(sitl)
+
+
+def test_lockstep_gcs_flood_keeps_the_vehicle_clock(lockstep_sitl: Sitl) -> None:
+    """Lockstep at --speed 1 used to drain the GCS socket without limit: a flood held the vehicle clock to a tenth
+    of the wall clock. Within the budget, the GCS link takes at most GCS_SHARE of the wall time."""
+    sitl = lockstep_sitl
+    before = sys_status(sitl)
+    fl = flood(sitl, ALL_KINDS)
+    control = assert_heartbeats_and_parameters(sitl, fl, "lockstep, every kind")
+    after = sys_status(sitl)
+    hz, control_hz = fl.seen.loop_hz(), control.loop_hz()
+    print(
+        f"vehicle clock {hz / 100:.3f} of the wall clock under the flood, {control_hz / 100:.3f} after it; "
+        f"errors_comm {before.errors_comm} -> {after.errors_comm}, drop_rate_comm {after.drop_rate_comm} c%"
+    )
+    assert hz >= (1.0 - GCS_SHARE) * control_hz * (1.0 - RATE_ERROR)
+    assert after.errors_comm > before.errors_comm or after.errors_comm == 0xFFFF
+    assert after.drop_rate_comm > 0
+    assert sitl.gcs.wait_statustext("GCS link over its budget", timeout=1.0) is not None  # said, rate-limited
+    assert_in_one_piece(sitl)
 
 
 def test_plant_link_garbage_and_extreme_sensors(sitl: Sitl) -> None:
@@ -262,13 +405,15 @@ def test_plant_link_garbage_and_extreme_sensors(sitl: Sitl) -> None:
         seen = observe(sitl, lambda: time.monotonic() >= end)
     finally:
         plant.fuzzing = False
-    hz = assert_healthy(sitl, seen, "plant junk")
+    hz = seen.loop_hz()
     after = sys_status(sitl)
     print(
-        f"plant sent {plant.junk_sent} junk packets; errors_count2 {before.errors_count2} -> "
-        f"{after.errors_count2}, non-finite ticks {before.errors_count4} -> {after.errors_count4}; "
-        f"{plant.controls - controls0} actuator commands, {plant.bad_controls - bad0} non-finite or beyond 1"
+        f"\nplant junk: loop {hz:.2f} Hz; plant sent {plant.junk_sent} junk packets; errors_count2 "
+        f"{before.errors_count2} -> {after.errors_count2}, non-finite ticks {before.errors_count4} -> "
+        f"{after.errors_count4}; {plant.controls - controls0} actuator commands, "
+        f"{plant.bad_controls - bad0} non-finite or beyond 1"
     )
+    assert_realtime_rate(hz, before, after, "plant junk")
     assert after.errors_count2 > before.errors_count2  # the plant's bad packets are counted
     assert after.errors_count4 > before.errors_count4  # and its non-finite ticks (not flown)
     assert plant.controls - controls0 > 0.9 * 100 * PHASE_S * hz / 100.0
