@@ -74,6 +74,11 @@ _MAX_BATCH_DATAGRAM = 1400
 _SO_RXQ_OVFL = 40 if sys.platform.startswith("linux") else None
 _DROP_COUNTER = struct.Struct("=I")
 _ANCILLARY_SIZE = socket.CMSG_SPACE(_DROP_COUNTER.size)
+# receive_wait: a blocking read bounded by SO_RCVTIMEO (struct timeval, two longs on Linux) on a socket whose other
+# reads and sends pass MSG_DONTWAIT; elsewhere receive_wait is a select and a read (poll).
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
+_WAITING_READS = sys.platform.startswith("linux") and _DONTWAIT != 0
+_TIMEVAL = struct.Struct("@ll")
 
 
 class LinkError(RuntimeError):
@@ -296,6 +301,7 @@ class Link:
         self._sock = sock
         self._peer = peer
         self._closed_reason = None
+        self._read_timeout: float | None = None  # receive_wait's SO_RCVTIMEO (None: a non-blocking socket)
         self._parser = self._new_parser()  # a new stream must not inherit half a packet
 
     def _new_parser(self) -> _PymavlinkParser | FrameParser:
@@ -465,7 +471,7 @@ class Link:
     def _send_stream(self, sock: socket.socket, buf: bytes) -> None:
         """All of buf on the non-blocking stream, waiting for room at most send_timeout (then TimeoutError)."""
         try:
-            sent = sock.send(buf)  # nearly always all of it: a loopback socket buffer holds many ticks
+            sent = sock.send(buf, _DONTWAIT)  # nearly always all of it: a loopback socket buffer holds many ticks
         except BlockingIOError:
             sent = 0
         if sent == len(buf):
@@ -478,7 +484,7 @@ class Link:
                 raise TimeoutError(f"the peer took nothing for {self._send_timeout:g} s")
             select.select([], [sock], [], remaining)
             try:
-                view = view[sock.send(view) :]
+                view = view[sock.send(view, _DONTWAIT) :]
             except BlockingIOError:
                 continue
 
@@ -542,6 +548,37 @@ class Link:
         self._attach_stream(sock, (addr[0], addr[1]))
         self.stats.connections += 1
 
+    def receive_wait(self, timeout: float) -> list[Any]:
+        """A TCP link's messages arriving within timeout s, the wait done by the read itself (SO_RCVTIMEO on a
+        blocking socket; every other read and send of the link passes MSG_DONTWAIT) instead of a select first:
+        one system call per wait, not two, for a caller that waits on this link alone (the lockstep plant waiting
+        for its answer). [] at the timeout. A tcpin's listener is not watched meanwhile: poll() accepts a new
+        client. Elsewhere than Linux, and for UDP, it is poll(timeout)."""
+        sock = self._sock
+        if sock is None or self.kind not in ("tcpin", "tcp") or not _WAITING_READS:
+            return self.poll(timeout)
+        if timeout != self._read_timeout:
+            sock.setblocking(True)  # its sends and other reads stay non-blocking with MSG_DONTWAIT
+            seconds = max(timeout, 1e-6)  # a zero SO_RCVTIMEO would mean "never time out"
+            sock.setsockopt(
+                socket.SOL_SOCKET, socket.SO_RCVTIMEO, _TIMEVAL.pack(int(seconds), round(seconds % 1 * 1e6))
+            )
+            self._read_timeout = timeout
+        try:
+            data = sock.recv(_RECV_SIZE)
+        except BlockingIOError:
+            return []
+        except OSError as exc:
+            self._drop_stream(f"connection lost: {exc}")
+            return []
+        if not data:
+            self._drop_stream("connection closed by peer")
+            return []
+        messages = self._take(data, self._peer, cut=False)
+        if messages and self.recorder is not None:
+            self.recorder.flush()
+        return messages
+
     def _drain(
         self, deadline: float | None = None, max_reads: int = _MAX_READS_PER_POLL, max_bytes: int | None = None
     ) -> list[Any]:
@@ -557,46 +594,49 @@ class Link:
                 break
             try:
                 if stream:
-                    data, addr = sock.recv(_RECV_SIZE), self._peer
+                    data, addr = sock.recv(_RECV_SIZE, _DONTWAIT), self._peer
                 else:
                     data, addr = self._recv_datagram(sock)
             except BlockingIOError:
                 break
             except OSError as exc:
-                if self.kind in ("tcpin", "tcp"):
+                if stream:
                     self._drop_stream(f"connection lost: {exc}")
                     break
                 # UDP: an ICMP error for an earlier send (e.g. port unreachable) surfaces on some systems
                 # as an exception from recv; the socket itself is still fine.
                 continue
-            if not data and self.kind in ("tcpin", "tcp"):
+            if not data and stream:
                 self._drop_stream("connection closed by peer")
                 break
-            self.stats.reads += 1
-            self.stats.bytes_in += len(data)
             cut = 0 <= room < len(data) and not stream
+            parsed = data[:room] if cut else data
             if room >= 0:
-                if cut:
-                    data = data[:room]
-                    self.stats.truncated_in += 1
-                room = max(0, room - len(data))
-            accepted = self._parse(data)
-            if accepted and self.kind == "udpin":
-                # One peer: the latest sender of an accepted message (a link is point to point; mavutil's
-                # udpin instead sends to every address it has heard from). Garbage and rejected
-                # datagrams cannot redirect our replies.
-                self._peer = (addr[0], addr[1])
-            if not stream and self._parser.buf_len():
-                # MAVLink packets never span datagrams: leftovers are a truncated packet that would
-                # otherwise swallow the start of the next datagram (unless we cut it: counted then).
-                self.stats.bad_data += 0 if cut else 1
-                self._parser = self._new_parser()
-            messages.extend(accepted)
+                room = max(0, room - len(parsed))
+            messages.extend(self._take(parsed, addr, cut, len(data)))
             if stream and 0 < len(data) < _RECV_SIZE:
                 break  # the kernel handed over all it had: another recv would only say so (a system call)
         if messages and self.recorder is not None:
             self.recorder.flush()
         return messages
+
+    def _take(self, data: bytes, addr: Any, cut: bool, size: int | None = None) -> list[Any]:
+        """The accepted messages of data, one read's (size bytes before a cut) from addr."""
+        self.stats.reads += 1
+        self.stats.bytes_in += len(data) if size is None else size
+        self.stats.truncated_in += cut
+        accepted = self._parse(data)
+        if accepted and self.kind == "udpin":
+            # One peer: the latest sender of an accepted message (a link is point to point; mavutil's
+            # udpin instead sends to every address it has heard from). Garbage and rejected
+            # datagrams cannot redirect our replies.
+            self._peer = (addr[0], addr[1])
+        if self.kind in ("udpin", "udpout") and self._parser.buf_len():
+            # MAVLink packets never span datagrams: leftovers are a truncated packet that would
+            # otherwise swallow the start of the next datagram (unless we cut it: counted then).
+            self.stats.bad_data += 0 if cut else 1
+            self._parser = self._new_parser()
+        return accepted
 
     def _recv_datagram(self, sock: socket.socket) -> tuple[bytes, Any]:
         """One datagram and its sender; on Linux also the kernel's drop count that comes with it."""

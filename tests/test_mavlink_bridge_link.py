@@ -240,6 +240,36 @@ def test_tcpin_client_leaves_and_a_new_one_replaces_it(tcp_server: Link) -> None
             assert [m.time_usec for m in poll_until(third, bool)] == [5]
 
 
+def test_receive_wait_waits_in_the_read_and_leaves_sends_non_blocking(tcp_server: Link) -> None:
+    """The lockstep plant's wait for its answer: the read itself blocks, up to the timeout (one system call,
+    not a select and a read); sends still never block past send_timeout."""
+    with Link.tcp(LOOPBACK, tcp_server.local_address[1], **AUTOPILOT) as client:
+        assert tcp_server.accept(2.0)
+        start = time.monotonic()
+        assert tcp_server.receive_wait(0.05) == []  # nothing came: [] at the timeout, not before it
+        assert 0.04 <= time.monotonic() - start < 2.0
+        client.send(_vane(7))
+        assert [m.time_usec for m in tcp_server.receive_wait(2.0)] == [7]
+        assert [m.time_usec for m in poll_until(tcp_server, lambda _: True, timeout=0.05)] == []  # poll still works
+        # The client reads nothing: the server's sends fill the (small) socket buffers, then fail within
+        # send_timeout instead of blocking.
+        client.set_receive_buffer(4096)
+        tcp_server.sockets()[1].setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+        tcp_server._send_timeout = 0.2
+        with pytest.raises(NoPeerError, match="took nothing"):
+            for _ in range(100_000):
+                start = time.monotonic()
+                tcp_server.send(_observer())
+        assert time.monotonic() - start < 2.0  # the failing send: send_timeout, with room for a loaded machine
+    udp = Link.udpin(0, **AUTOPILOT)
+    try:
+        start = time.monotonic()
+        assert udp.receive_wait(0.05) == []  # UDP: a poll
+        assert time.monotonic() - start >= 0.04
+    finally:
+        udp.close()
+
+
 def test_tcp_client_sees_the_server_go_away(tcp_server: Link) -> None:
     client = Link.tcp(LOOPBACK, tcp_server.local_address[1], **AUTOPILOT)
     try:

@@ -120,13 +120,16 @@ class PlantServer:
         return EXIT_OK
 
     def _lockstep_iteration(self) -> None:
-        delay = POLL_S
         if not self._tick_sent:
             delay = self._due - time.monotonic()
-            if delay <= 0.0:
-                self._send_tick()
-                delay = POLL_S
-        self._dispatch(self.link.poll(min(delay, POLL_S)))
+            if delay > 0.0:
+                self._dispatch(self.link.poll(min(delay, POLL_S)))  # --speed N: until the tick is due
+                return
+            self._send_tick()
+        # Waiting for the answer: the wait is the read itself (one system call a period, not a select and a
+        # read). When none comes within POLL_S, poll() lets a new client in (the autopilot restarted).
+        messages = self.link.receive_wait(POLL_S)
+        self._dispatch(messages if messages else self.link.poll(0.0))
 
     def _realtime_iteration(self) -> None:
         now = spin_until(self._due)  # at once unless the tick is within the spin margin (see ndido_process.realtime)
