@@ -28,7 +28,7 @@ from __future__ import annotations
 import collections
 import re
 import struct
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 from mavlink_bridge.generated import ndido as mavlink
@@ -94,6 +94,14 @@ def _record_class(cls: Any) -> type:
     return type(fields.__name__.removesuffix("Fields"), (_RecordBase, fields), namespace)
 
 
+def _arranger(wire: list[tuple[int, bool]]) -> Callable[[Sequence[Any]], tuple[Any, ...]]:
+    """A function of the constructor-ordered fields returning the wire-ordered values, arrays spread out, for
+    wire = [(constructor index, is an array), ...] in wire order. Compiled from its source (as namedtuple builds
+    its methods): for HIL_STATE_QUATERNION ``lambda f: (f[0], *f[1], f[2], ...)``, a third of a loop's cost."""
+    items = ", ".join(f"*f[{i}]" if is_array else f"f[{i}]" for i, is_array in wire)
+    return eval(f"lambda f: ({items},)", {})  # the source is built here from integers only
+
+
 class Layout:
     """One message's wire layout (from the generated class `cls`): pack its frame, unpack its payload."""
 
@@ -117,9 +125,11 @@ class Layout:
             spans[name] = (start, start + n if n else None)
             start += max(n, 1)
         self._spans = [spans[name] for name in cls.fieldnames]  # per constructor field: (start, end or None)
-        self._wire = [(cls.fieldnames.index(name), lengths[name] > 0) for name in cls.ordered_fieldnames]
         # The common case needs no rearranging: scalars only, constructor order = wire order.
-        self._flat = all(n == 0 for n in cls.array_lengths) and cls.fieldnames == cls.ordered_fieldnames
+        self._flat = all(n == 0 for n in cls.array_lengths) and list(cls.fieldnames) == list(cls.ordered_fieldnames)
+        self._to_wire = _arranger(
+            [(list(cls.fieldnames).index(name), lengths[name] > 0) for name in cls.ordered_fieldnames]
+        )
 
     def array_length(self, field: str) -> int:
         """How many elements array field `field` has (0: not an array)."""
@@ -127,15 +137,7 @@ class Layout:
 
     def wire_values(self, fields: Sequence[Any]) -> Sequence[Any]:
         """The values in wire order, arrays spread out, from the constructor's order (arrays as sequences)."""
-        if self._flat:
-            return fields
-        out: list[Any] = []
-        for index, is_array in self._wire:
-            if is_array:
-                out.extend(fields[index])
-            else:
-                out.append(fields[index])
-        return out
+        return fields if self._flat else self._to_wire(fields)
 
     def pack(self, fields: Sequence[Any], seq: int, system: int, component: int) -> bytes:
         """The unsigned MAVLink 2 frame of a message with these field values (constructor order, as

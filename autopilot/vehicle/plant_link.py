@@ -39,6 +39,8 @@ class PlantLink:
         self.connections = 0
         self.bad_data_seen = 0  # bad bytes of closed links (the live link's are in link.stats)
         self._controls = [0.0] * N_CONTROLS
+        self._sockets_of: Link | None = None
+        self._sockets: list[Any] = []
 
     @property
     def connected(self) -> bool:
@@ -118,7 +120,12 @@ class PlantLink:
         )
 
     def sockets(self) -> list[Any]:
-        return self.link.sockets() if self.link is not None else []
+        """The socket to select on: the same while a connection lasts (kept, not rebuilt every period)."""
+        if self.link is None:
+            return []
+        if self._sockets_of is not self.link or not self.link.has_peer:
+            self._sockets_of, self._sockets = self.link, self.link.sockets()
+        return self._sockets
 
     def close(self) -> None:
         if self.link is not None:

@@ -64,6 +64,9 @@ from sitl_plant.trim import Trim
 
 HEARTBEAT_PERIOD_S = 1.0
 IDLE_WAIT_S = 0.01  # longest select wait: bounds the latency of wall-clock housekeeping
+# Lockstep: the failsafe and reset timers are checked at most this often (their timeouts are 100 ms and up),
+# not on each of the thousands of periods a second of --speed max.
+HOUSEKEEPING_S = 0.001
 LOCKSTEP_FRESH_S = 1.0  # lockstep: plant data older than this is reported as absent (a paused plant)
 # Lockstep: a period's telemetry may wait this long (wall clock) for the next periods' to share its datagram.
 # At --speed max that is several periods per sendto instead of one; at --speed 1 it delays each by 2 ms.
@@ -132,6 +135,7 @@ class AutopilotService:
         self._last_tick_wall = -math.inf
         self._gcs_back_reported = True
         self.gcs_budget = GcsBudget()  # GCS input per period: autopilot/vehicle/gcs_budget.py
+        self._gcs_sockets = gcs.sockets()  # a UDP link's socket is the same all its life
         # The last GCS pass: (start, end, CPU seconds), to tell an overrun it caused from a stall of the machine.
         self._gcs_pass = (-math.inf, -math.inf, 0.0)
         self._drops_reported = 0  # GCS datagrams dropped as of the last report
@@ -219,6 +223,7 @@ class AutopilotService:
         next_heartbeat = time.monotonic()
         next_report = time.monotonic() + self.options.timing_report_s
         deadline = time.monotonic() + CONTROL_PERIOD_S
+        next_housekeeping = time.monotonic()
         budget = self.gcs_budget
         budget.renew(time.monotonic(), deadline - GCS_READ_MARGIN_S if self.realtime else math.inf)
         while not self._stop:
@@ -261,13 +266,15 @@ class AutopilotService:
                 self.timing.mark()
                 counters = self.vehicle.plant_data.counters
                 self._samples_mark = (counters.samples_lost, counters.samples_expected)
-            self._housekeeping(now)
+            if self.realtime or now >= next_housekeeping:
+                next_housekeeping = now + HOUSEKEEPING_S
+                self._housekeeping(now)
         return 0
 
     def _wait(self, timeout: float, gcs_open: bool = True) -> tuple[bool, bool]:
         """Wait for either link to be readable (the GCS link only if gcs_open); (plant ready, GCS ready).
         Polling only a ready link saves a select per period, a few percent of a lockstep exchange."""
-        plant, gcs = self.plant.sockets(), self.gcs.sockets() if gcs_open else []
+        plant, gcs = self.plant.sockets(), self._gcs_sockets if gcs_open else []
         if not plant and not gcs:
             time.sleep(timeout)
             return False, False

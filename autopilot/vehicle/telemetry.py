@@ -263,9 +263,9 @@ class TelemetryBuilder:
         tl = self.v.flight.telemetry
         return mavlink.MAVLink_ndido_observer_message(
             self.clock.time_us,
-            list(map(float, tl[TL_D_HAT : TL_D_HAT + 3])),
-            list(map(float, tl[TL_OMEGA_C : TL_OMEGA_C + 3])),
-            list(map(float, tl[TL_X_C : TL_X_C + 3])),
+            tl[TL_D_HAT : TL_D_HAT + 3].tolist(),
+            tl[TL_OMEGA_C : TL_OMEGA_C + 3].tolist(),
+            tl[TL_X_C : TL_X_C + 3].tolist(),
             self.v.flight.law,
             self.v.commander.custom_mode,
             self.v.flight.saturation,
@@ -291,8 +291,8 @@ class TelemetryBuilder:
             s[S_GYRO + 2],
             pitch,
             flight.flown_mode,  # NDIDO_SETPOINT_KIND numbers the controller's MODE_* (a test checks it)
-            list(map(float, flight.flown_setpoint[:3])),
-            list(map(float, flight.command[:6])),
+            flight.flown_setpoint[:3].tolist(),
+            flight.command[:6].tolist(),
             float(flight.command[6]),
         )
 

@@ -186,9 +186,9 @@ class Plant:
         self.env = np.zeros(N_ENV)  # no wind: the in-process runs the SITL must match have none either
         # controls[j] * scale[j] -> command in rad (surfaces) and N (thrust), as the protocol normalises them.
         self.scale = np.append(vehicle.surface_limits_rad, vehicle.thrust_max_n)
+        self._scale = self.scale.tolist()
         self.x = np.zeros(N_STATE)
         self.cmd = np.zeros(N_COMMAND)
-        self._controls = np.zeros(N_COMMAND)
         self.work = np.zeros((N_WORK, N_STATE))
         self.sensors = np.zeros(N_SENSORS)
         self.truth = np.zeros(N_SENSORS)
@@ -258,11 +258,10 @@ class Plant:
         if not armed:
             self.cmd[:] = self.trim.command
             return True
-        c = self._controls
-        c[:] = controls[:N_COMMAND]
-        if not np.isfinite(c).all():
+        used = controls[:N_COMMAND]
+        if not all(map(math.isfinite, used)):
             return False
-        np.multiply(c, self.scale, out=self.cmd)
+        self.cmd[:] = [c * k for c, k in zip(used, self._scale, strict=True)]  # one numpy call, not three
         return True
 
     def advance(self) -> None:
