@@ -1,27 +1,37 @@
-"""SITL timing benchmark: lockstep speed and realtime loop timing of the real `ndido-sitl` processes.
+"""SITL timing benchmark: lockstep speed, realtime loop timing and a GCS flood, of the real `ndido-sitl` processes.
 
-Two runs, each of the real launcher (`python -m ndido_sim.sitl_launcher`, which starts the plant and
-the autopilot as child processes) with a ground station in this process on a real UDP socket: it
-sends a GCS HEARTBEAT at 1 Hz and, as a GCS does during a maneuver, asks ATTITUDE, NDIDO_OBSERVER
-and NDIDO_FLIGHT_STATE at 100 Hz of sim time with MAV_CMD_SET_MESSAGE_INTERVAL.
+Each run is the real launcher (`python -m ndido_sim.sitl_launcher`, which starts the plant and the autopilot as
+child processes) with a ground station in this process on a real UDP socket: it sends a GCS HEARTBEAT at 1 Hz
+and, as a GCS does during a maneuver, asks ATTITUDE, NDIDO_OBSERVER and NDIDO_FLIGHT_STATE at 100 Hz of sim time
+with MAV_CMD_SET_MESSAGE_INTERVAL. Every figure stands beside a reference measured in the same run:
 
-* lockstep, `--speed max`: the real-time factor (sim seconds per wall second, from the sim-time
-  stamps of the ATTITUDE stream against this process's clock) over --sim-seconds, beside the 50x
-  target, plant <-> autopilot exchanges per second (100 per sim second), and the CPU time each
-  child spent per exchange (from /proc, Linux): a figure that other load on the machine disturbs
-  far less than the wall-clock rate;
+* lockstep, `--speed max`: the real-time factor (sim seconds per wall second, from the sim-time stamps of the
+  ATTITUDE stream against this process's clock) over --sim-seconds, and the plant <-> autopilot exchanges per
+  second (100 per sim second) as a share of the bare ceiling: HIL_SENSOR -> HIL_ACTUATOR_CONTROLS between two
+  processes doing nothing but pymavlink's encode and parse over the same kind of socket (TCP on 127.0.0.1,
+  TCP_NODELAY, select then recv), timed just before and just after (target: 0.8 of it). Also the CPU time each
+  child spent per exchange (from /proc, Linux): a figure that other load disturbs far less than the rate;
 * realtime, `--clock realtime --speed 1`: over --seconds (default 600, the issue's 10 minutes), the
   autopilot's own figures, parsed from its exit summary (its STATUSTEXT reports as a fallback):
   overruns, period jitter p50/p99/max, compute and sensor-to-actuator latency, each beside its
   target (0 overruns, jitter p99 0.5 ms, compute p99 0.5 ms, latency p99 2 ms). Beside them, the
   machine's floor: a bare 100 Hz loop in this process (no sockets, ~0.1 ms of work per period, the
   autopilot's sleep-then-spin wait) run just before, whose lateness no SITL code can beat. On a VM
-  whose virtual CPUs the host stops now and then, that floor, not the SITL, sets the p99.
+  whose virtual CPUs the host stops now and then, that floor, not the SITL, sets the p99;
+* flood, `--speed 1` in lockstep and in realtime: tests/link_fuzz.py sends --flood-rate (30 000) datagrams a
+  second of every kind it has (garbage, truncated, oversized, bit-flipped and re-checksummed frames, valid
+  messages of every handled type with extreme values, unsolicited ones) to the autopilot's GCS socket for
+  --flood-seconds, after a window without it. Figures: the vehicle clock (ATTITUDE.time_boot_ms against the
+  wall time it arrived, the least-delayed sample of the first and last second) over wall time, flooded and
+  not (target: >= 0.9 at --speed 1); the largest gap between heartbeats and the wall seconds without one
+  (target: none); the datagrams the kernel dropped at the autopilot's socket (/proc/net/udp) and what the
+  autopilot says it read and dropped; in realtime the overruns, those the autopilot blames on the GCS link
+  apart (target 0) from the rest, the machine's stalls (see the bare loop's floor).
 
 The GCS reads every datagram but decodes only the few it needs (the ATTITUDE timestamp from its raw
-payload, COMMAND_ACK, STATUSTEXT): on a 2-core machine a GCS that decoded 15 k messages/s would
+payload, COMMAND_ACK, STATUSTEXT, HEARTBEAT): on a 2-core machine a GCS that decoded 15 k messages/s would
 take the CPU the SITL is being timed on. A benchmark: it prints figures and ratios and never passes
-or fails. Run: `.venv/bin/python bench/sitl_timing.py [--seconds 30] [--json]`.
+or fails. Run: `.venv/bin/python bench/sitl_timing.py [--seconds 30] [--only lockstep|realtime|flood] [--json]`.
 """
 
 from __future__ import annotations
@@ -45,9 +55,14 @@ from typing import Any
 
 import mavlink_bridge  # noqa: F401  (MAVLink 2 before pymavlink is imported)
 from mavlink_bridge.generated import ndido as mavlink
+from mavlink_bridge.identities import AUTOPILOT_COMPONENT
 
 REPO = Path(__file__).resolve().parent.parent
-TARGET_RTF = 50.0
+FLOODER = REPO / "tests" / "link_fuzz.py"
+TARGET_CEILING_SHARE = 0.8  # lockstep exchanges/s over the bare pymavlink exchange's
+TARGET_FLOOD_CLOCK = 0.9  # vehicle clock over wall time under the flood, at --speed 1
+FLOOD_KINDS = ("random", "truncated", "oversized", "bitflip", "crc-extra", "extreme", "unsolicited")
+CONTROL_WINDOW_S = 3.0  # the flood runs' unflooded window, before the flood
 TARGETS_MS = {"jitter": 0.5, "compute": 0.5, "latency": 2.0}  # p99 targets
 STREAMS = (
     mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -65,8 +80,10 @@ MAVLINK2_STX = 0xFD
 HEADER_LEN = 10  # MAVLink 2: STX len incompat compat seq sysid compid msgid[3]
 SIGNATURE_LEN = 13
 DECODED = {mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_STATUSTEXT, mavlink.MAVLINK_MSG_ID_HEARTBEAT}
+N_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls
 
-_SUMMARY_STEPS = re.compile(r"RT (\d+) steps, (\d+) overruns")
+_SUMMARY_STEPS = re.compile(r"RT (\d+) steps, (\d+) overruns(?: \((\d+) by the GCS link\))?")
+_SUMMARY_GCS = re.compile(r"GCS datagrams read (\d+), dropped (\d+)")
 _SUMMARY_SERIES = re.compile(r"RT (jitter|compute|latency) ms p50 ([\d.]+) p99 ([\d.]+) max ([\d.]+)")
 _SUMMARY_PERIODS = re.compile(r"(\d+) control periods \(([\d.]+) s\) in ([\d.]+) s wall")
 
@@ -89,6 +106,7 @@ class BenchGcs:
         self.record_attitudes = False
         self.acks: dict[int, int] = {}  # command -> last final result
         self.statustexts: list[str] = []
+        self.heartbeats: list[float] = []  # wall times the autopilot's HEARTBEATs arrived
         self._next_heartbeat = 0.0
 
     def write(self, buf: bytes) -> None:  # the encoder's output file
@@ -137,6 +155,8 @@ class BenchGcs:
                 self.acks[msg.command] = msg.result
             elif kind == "STATUSTEXT":
                 self.statustexts.append(msg.text)
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == AUTOPILOT_COMPONENT:
+                self.heartbeats.append(time.monotonic())
             msg = self.parser.parse_char(b"")
 
     def wait_for_vehicle(self, timeout: float) -> None:
@@ -184,14 +204,7 @@ class Sitl:
 
     def cpu_seconds(self) -> dict[str, float]:
         """User + system CPU time of each child so far (Linux /proc; NaN where unreadable)."""
-        out = {}
-        for name, pid in self.pids.items():
-            try:
-                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-                out[name] = (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
-            except (OSError, IndexError, ValueError):
-                out[name] = float("nan")
-        return out
+        return _cpu_seconds(self.pids)
 
     def wait_started(self, timeout: float = STARTUP_TIMEOUT_S) -> None:
         end = time.monotonic() + timeout
@@ -224,6 +237,110 @@ class Sitl:
         return path.read_text() if path.exists() else ""
 
 
+# --- the bare ceiling -----------------------------------------------------------------------------
+
+
+@dataclass
+class BareExchange:
+    exchanges_per_s: float
+    cpu_us_per_exchange: dict[str, float]  # plant side (this process), autopilot side (the child)
+
+
+def bare_peer(port: int) -> None:
+    """The bare exchange's autopilot (a child process): answer each HIL_SENSOR with HIL_ACTUATOR_CONTROLS."""
+    sock = socket.create_connection(("127.0.0.1", port))
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    sock.setblocking(False)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = mavlink.MAVLink(None, 0, 0)
+    controls = [0.0] * N_CONTROLS
+    while True:
+        select.select([sock], [], [], 1.0)
+        try:
+            data = sock.recv(65536)
+        except BlockingIOError:
+            continue
+        if not data:
+            return
+        msg = parser.parse_char(data)
+        while msg is not None:
+            if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
+                answer = mavlink.MAVLink_hil_actuator_controls_message(msg.time_usec, controls, 129, 0)
+                sock.sendall(answer.pack(mav))
+                mav.seq = (mav.seq + 1) % 256
+            msg = parser.parse_char(b"")
+
+
+def bare_exchange(seconds: float) -> BareExchange:
+    """HIL_SENSOR -> HIL_ACTUATOR_CONTROLS between this process and a child, pymavlink's encode and parse and the
+    sockets' calls alone: the ceiling a lockstep exchange of Python processes on this machine has."""
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    child = subprocess.Popen([sys.executable, __file__, "--bare-peer", str(listener.getsockname()[1])], cwd=REPO)
+    try:
+        listener.settimeout(60.0)
+        sock, _ = listener.accept()
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setblocking(False)
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=200)
+        parser = mavlink.MAVLink(None, 0, 0)
+        sensor = mavlink.MAVLink_hil_sensor_message(
+            0, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0, 0, 0, 701.1, 245.1, 3e3, -4.5, 0x1FFF, 0
+        )
+
+        def exchange(t_us: int) -> None:
+            sensor.time_usec = t_us
+            sock.sendall(sensor.pack(mav))
+            mav.seq = (mav.seq + 1) % 256
+            while True:
+                select.select([sock], [], [], 1.0)
+                try:
+                    data = sock.recv(65536)
+                except BlockingIOError:
+                    continue
+                msg = parser.parse_char(data)
+                while msg is not None:
+                    if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS and msg.time_usec == t_us:
+                        return
+                    msg = parser.parse_char(b"")
+
+        n, t_us = 0, 0
+        warm_end = time.monotonic() + 0.5
+        while time.monotonic() < warm_end:
+            t_us += 10_000
+            exchange(t_us)
+        cpu0, t0 = _cpu_seconds({"plant": os.getpid(), "autopilot": child.pid}), time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            for _ in range(100):
+                t_us += 10_000
+                exchange(t_us)
+            n += 100
+        wall = time.monotonic() - t0
+        cpu1 = _cpu_seconds({"plant": os.getpid(), "autopilot": child.pid})
+        sock.close()
+    finally:
+        listener.close()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            child.wait(timeout=5.0)
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    return BareExchange(n / wall, {k: 1e6 * (cpu1[k] - cpu0[k]) / n for k in cpu0})
+
+
+def _cpu_seconds(pids: dict[str, int]) -> dict[str, float]:
+    """User + system CPU time of each process so far (Linux /proc; NaN where unreadable)."""
+    out = {}
+    for name, pid in pids.items():
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            out[name] = (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+        except (OSError, IndexError, ValueError):
+            out[name] = float("nan")
+    return out
+
+
 # --- lockstep -------------------------------------------------------------------------------------
 
 
@@ -233,15 +350,19 @@ class LockstepResult:
     wall_seconds: float
     real_time_factor: float
     exchanges_per_s: float
-    target_rtf: float
-    ratio: float  # real_time_factor / target: >= 1 meets it
+    ceiling_exchanges_per_s: float  # the bare exchange's, the mean of the runs before and after
+    ceiling_runs: list[float]
+    ceiling_share: float  # exchanges_per_s / ceiling: >= TARGET_CEILING_SHARE meets the target
+    target_share: float
     attitude_coverage: float  # fraction of the periods whose ATTITUDE the GCS received
     gcs_datagrams_per_s: float
     cpu_us_per_exchange: dict[str, float]  # plant, autopilot: CPU time (user + system) per exchange
+    ceiling_cpu_us_per_exchange: dict[str, float]
     autopilot_summary: str
 
 
-def run_lockstep(sim_seconds: float, sensors: str, tmp: Path) -> LockstepResult:
+def run_lockstep(sim_seconds: float, sensors: str, tmp: Path, ceiling_seconds: float) -> LockstepResult:
+    before = bare_exchange(ceiling_seconds)
     gcs = BenchGcs()
     sitl = Sitl(gcs.port, tmp, ["--speed", "max", "--sensors", sensors])
     try:
@@ -265,6 +386,7 @@ def run_lockstep(sim_seconds: float, sensors: str, tmp: Path) -> LockstepResult:
     finally:
         sitl.stop()
         gcs.close()
+    after = bare_exchange(ceiling_seconds)
     sim = (t1_ms - t0_ms) * 1e-3
     wall = t1_wall - t0_wall
     rtf = sim / wall if wall > 0 else float("nan")
@@ -273,16 +395,22 @@ def run_lockstep(sim_seconds: float, sensors: str, tmp: Path) -> LockstepResult:
     summary = next((m.group(0) for m in _SUMMARY_PERIODS.finditer(sitl.autopilot_stdout())), "")
     exchanges = max(1, periods - 1)
     cpu = {name: 1e6 * (cpu1[name] - cpu0[name]) / exchanges for name in cpu0}
+    ceiling = 0.5 * (before.exchanges_per_s + after.exchanges_per_s)
     return LockstepResult(
         sim_seconds=sim,
         wall_seconds=wall,
         real_time_factor=rtf,
         exchanges_per_s=rtf / CONTROL_PERIOD_S,
-        target_rtf=TARGET_RTF,
-        ratio=rtf / TARGET_RTF,
+        ceiling_exchanges_per_s=ceiling,
+        ceiling_runs=[before.exchanges_per_s, after.exchanges_per_s],
+        ceiling_share=rtf / CONTROL_PERIOD_S / ceiling,
+        target_share=TARGET_CEILING_SHARE,
         attitude_coverage=received / periods,
         gcs_datagrams_per_s=datagrams / wall if wall > 0 else float("nan"),
         cpu_us_per_exchange=cpu,
+        ceiling_cpu_us_per_exchange={
+            k: 0.5 * (before.cpu_us_per_exchange[k] + v) for k, v in after.cpu_us_per_exchange.items()
+        },
         autopilot_summary=summary,
     )
 
@@ -388,17 +516,148 @@ def bare_loop_floor(seconds: float) -> dict[str, float]:
     }
 
 
+# --- flood --------------------------------------------------------------------------------------
+
+
+@dataclass
+class FloodResult:
+    clock: str
+    seconds: float
+    sent: int
+    sent_per_s: float
+    clock_rate: float  # vehicle clock over wall time during the flood
+    clock_rate_unflooded: float  # in the window before it
+    target_clock_rate: float
+    heartbeats: int
+    max_heartbeat_gap_s: float
+    seconds_without_heartbeat: int  # whole wall seconds of the flood in which no heartbeat arrived
+    kernel_drops: int | None  # datagrams the kernel dropped at the autopilot's GCS socket (/proc/net/udp)
+    autopilot_gcs: str  # the autopilot's own count (its exit summary), where it has one
+    steps: int | None = None  # realtime: the whole run's steps and overruns, and those blamed on the GCS link
+    overruns: int | None = None
+    gcs_overruns: int | None = None
+    machine_floor: dict[str, float] = field(default_factory=dict)  # realtime: bare_loop_floor just before
+
+
+def clock_rate(samples: list[tuple[float, int]], start: float, end: float) -> float:
+    """Sim seconds per wall second between the least-delayed ATTITUDE (wall time minus sim time smallest) of
+    the first and of the last second of [start, end]: a sample's delay is never negative, so the least-delayed
+    of a second's ~100 is within a millisecond or two of its send, even on a loaded machine."""
+    window = [(w, ms * 1e-3) for w, ms in samples if start <= w <= end]
+    first = [x for x in window if x[0] < start + 1.0]
+    last = [x for x in window if x[0] > end - 1.0]
+    if not first or not last:
+        return float("nan")
+    w0, s0 = min(first, key=lambda x: x[0] - x[1])
+    w1, s1 = min(last, key=lambda x: x[0] - x[1])
+    return (s1 - s0) / (w1 - w0) if w1 > w0 else float("nan")
+
+
+def udp_drops(port: int) -> int | None:
+    """The kernel's drop count of the UDP socket bound to 127.0.0.1:port (Linux /proc/net/udp), or None."""
+    try:
+        lines = Path("/proc/net/udp").read_text().splitlines()[1:]
+    except OSError:
+        return None
+    local = f"0100007F:{port:04X}"
+    for line in lines:
+        fields = line.split()
+        if len(fields) >= 13 and fields[1] == local:
+            return int(fields[-1])
+    return None
+
+
+def run_flood(clock: str, seconds: float, rate: float, sensors: str, tmp: Path) -> FloodResult:
+    floor = bare_loop_floor(seconds) if clock == "realtime" else {}
+    gcs = BenchGcs()
+    sitl = Sitl(gcs.port, tmp, ["--clock", clock, "--speed", "1", "--sensors", sensors])
+    try:
+        sitl.wait_started()
+        gcs.wait_for_vehicle(60.0)
+        gcs.set_streams()
+        gcs.record_attitudes = True
+        control_start = time.monotonic()
+        while time.monotonic() < control_start + CONTROL_WINDOW_S:
+            gcs.pump(0.01)
+        assert gcs.peer is not None
+        kinds = [arg for kind in FLOOD_KINDS for arg in ("--kind", kind)]
+        argv = [
+            sys.executable,
+            str(FLOODER),
+            "--port",
+            str(gcs.peer[1]),
+            "--seconds",
+            str(seconds),
+            "--rate",
+            str(rate),
+        ]
+        # At nice 19, as in the tests: an attacker's CPU is not the vehicle's, and on a 2-core machine a flooder at
+        # normal priority would take the CPU the loops being measured need.
+        flooder = subprocess.Popen(
+            [*argv, "--nice", "19", *kinds], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        while flooder.poll() is None:
+            gcs.pump(0.01)
+        out, err = flooder.communicate(timeout=30)
+        if flooder.returncode != 0:
+            raise RuntimeError(f"the flooder failed: {err[-2000:]}")
+        sent = json.loads(out)
+        flood_start, flood_end = sent["start"], sent["start"] + sent["seconds"]  # its sending, not its start-up
+        drops = udp_drops(gcs.peer[1])
+        beats = [t for t in gcs.heartbeats if flood_start <= t <= flood_end]
+    finally:
+        sitl.stop()
+        gcs.close()
+    gaps = [b - a for a, b in zip([flood_start, *beats], [*beats, flood_end], strict=True)]
+    silent = sum(
+        1
+        for k in range(int(flood_end - flood_start))
+        if not any(flood_start + k <= t < flood_start + k + 1 for t in beats)
+    )
+    stdout = sitl.autopilot_stdout()
+    summary = [line for line in stdout.splitlines() if line.startswith("ndido-autopilot: ")]
+    gcs_line = next((m.group(0) for line in summary if (m := _SUMMARY_GCS.search(line)) is not None), "")
+    result = FloodResult(
+        clock=clock,
+        seconds=flood_end - flood_start,
+        sent=sent["total"],
+        sent_per_s=sent["rate"],
+        clock_rate=clock_rate(gcs.attitudes, flood_start, flood_end),
+        clock_rate_unflooded=clock_rate(gcs.attitudes, control_start, control_start + CONTROL_WINDOW_S),
+        target_clock_rate=TARGET_FLOOD_CLOCK,
+        heartbeats=len(beats),
+        max_heartbeat_gap_s=max(gaps),
+        seconds_without_heartbeat=silent,
+        kernel_drops=drops,
+        autopilot_gcs=gcs_line,
+        machine_floor=floor,
+    )
+    if clock == "realtime":
+        steps = next((m for line in summary if (m := _SUMMARY_STEPS.search(line)) is not None), None)
+        if steps is not None:
+            result.steps, result.overruns = int(steps.group(1)), int(steps.group(2))
+            result.gcs_overruns = int(steps.group(3)) if steps.group(3) is not None else None
+    return result
+
+
 # --- output ---------------------------------------------------------------------------------------
 
 
 def print_lockstep(r: LockstepResult) -> None:
     print(f"lockstep --speed max, {r.sim_seconds:.1f} sim s in {r.wall_seconds:.2f} s wall:")
+    print(f"  real-time factor {r.real_time_factor:7.1f}x")
+    runs = " and ".join(f"{x:.0f}" for x in r.ceiling_runs)
     print(
-        f"  real-time factor {r.real_time_factor:7.1f}x   target {r.target_rtf:g}x   ratio {r.ratio:.2f}  (>= 1 meets)"
+        f"  exchanges/s      {r.exchanges_per_s:7.0f}    bare pymavlink exchange {r.ceiling_exchanges_per_s:.0f} "
+        f"(before and after: {runs})"
     )
-    print(f"  exchanges/s      {r.exchanges_per_s:7.0f}    target {r.target_rtf / CONTROL_PERIOD_S:.0f}")
+    print(
+        f"  share of the bare ceiling {r.ceiling_share:.2f}   target {r.target_share:g}   "
+        f"{'meets' if r.ceiling_share >= r.target_share else 'misses'}"
+    )
     cpu = ", ".join(f"{name} {us:.0f} us" for name, us in r.cpu_us_per_exchange.items())
-    print(f"  CPU per exchange: {cpu}")
+    bare = ", ".join(f"{name} {us:.0f} us" for name, us in r.ceiling_cpu_us_per_exchange.items())
+    print(f"  CPU per exchange: {cpu}   (bare exchange: {bare})")
     print(f"  GCS: {r.gcs_datagrams_per_s:.0f} datagrams/s, ATTITUDE coverage {r.attitude_coverage:.1%}")
     if r.autopilot_summary:
         print(f"  autopilot: {r.autopilot_summary}")
@@ -420,11 +679,48 @@ def print_realtime(r: RealtimeResult) -> None:
         )
 
 
+def print_flood(r: FloodResult) -> None:
+    print(f"flood of the GCS port, {r.clock} --speed 1: {r.sent} datagrams in {r.seconds:.1f} s ({r.sent_per_s:.0f}/s)")
+    meets = "meets" if r.clock_rate >= r.target_clock_rate else "misses"
+    print(
+        f"  vehicle clock / wall clock {r.clock_rate:.3f}   target >= {r.target_clock_rate:g}   {meets}   "
+        f"(unflooded, just before: {r.clock_rate_unflooded:.3f})"
+    )
+    print(
+        f"  heartbeats {r.heartbeats}, largest gap {r.max_heartbeat_gap_s:.2f} s, "
+        f"{r.seconds_without_heartbeat} wall seconds without one   target: none"
+    )
+    drops = (
+        "unknown"
+        if r.kernel_drops is None
+        else f"{r.kernel_drops} ({r.kernel_drops / max(1, r.sent):.1%} of those sent)"
+    )
+    print(f"  kernel drops at the autopilot's socket {drops}; autopilot: {r.autopilot_gcs or 'no count (older build)'}")
+    if r.overruns is not None:
+        by_gcs = "not told apart (older build)" if r.gcs_overruns is None else f"{r.gcs_overruns}"
+        print(
+            f"  realtime overruns over the run: {r.overruns} of {r.steps} steps; by the GCS link: {by_gcs}   target 0; "
+            "the rest are the machine's"
+        )
+    f = r.machine_floor
+    if f:
+        print(
+            f"  machine floor, bare 100 Hz loop over {f['seconds']:g} s just before: {f['overruns']} overruns "
+            f"of {f['steps']} steps, lateness ms p99 {f['p99_ms']:.3f} max {f['max_ms']:.3f}"
+        )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--sim-seconds", type=float, default=120.0, help="lockstep: sim seconds timed (default 120)")
     parser.add_argument("--seconds", type=float, default=600.0, help="realtime: wall seconds (default 600)")
-    parser.add_argument("--only", choices=("lockstep", "realtime"), help="run one of the two")
+    parser.add_argument("--only", choices=("lockstep", "realtime", "flood"), help="run one of the three")
+    parser.add_argument(
+        "--ceiling-seconds", type=float, default=5.0, help="lockstep: each bare exchange run's length (default 5)"
+    )
+    parser.add_argument("--flood-seconds", type=float, default=5.0, help="flood: its length (default 5)")
+    parser.add_argument("--flood-rate", type=float, default=30000.0, help="flood: datagrams/s (default 30000)")
+    parser.add_argument("--bare-peer", type=int, help=argparse.SUPPRESS)  # the bare exchange's child
     parser.add_argument(
         "--floor-seconds", type=float, default=20.0, help="realtime: the bare loop's run before the SITL's (default 20)"
     )
@@ -432,6 +728,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--log-dir", type=Path, help="keep the runs' logs here (default: a temporary directory)")
     args = parser.parse_args(argv)
+    if args.bare_peer is not None:
+        bare_peer(args.bare_peer)
+        return
     out: dict[str, Any] = {}
     with contextlib.ExitStack() as stack:
         if args.log_dir is not None:
@@ -441,7 +740,7 @@ def main(argv: list[str] | None = None) -> None:
             tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="sitl-timing-"))
         if args.only in (None, "lockstep"):
             (Path(tmp) / "lockstep").mkdir(exist_ok=True)
-            lockstep = run_lockstep(args.sim_seconds, args.sensors, Path(tmp) / "lockstep")
+            lockstep = run_lockstep(args.sim_seconds, args.sensors, Path(tmp) / "lockstep", args.ceiling_seconds)
             out["lockstep"] = asdict(lockstep)
             if not args.json:
                 print_lockstep(lockstep)
@@ -451,6 +750,16 @@ def main(argv: list[str] | None = None) -> None:
             out["realtime"] = asdict(realtime)
             if not args.json:
                 print_realtime(realtime)
+        if args.only in (None, "flood"):
+            out["flood"] = []
+            for clock in ("lockstep", "realtime"):
+                (Path(tmp) / f"flood-{clock}").mkdir(exist_ok=True)
+                flood = run_flood(
+                    clock, args.flood_seconds, args.flood_rate, args.sensors, Path(tmp) / f"flood-{clock}"
+                )
+                out["flood"].append(asdict(flood))
+                if not args.json:
+                    print_flood(flood)
     if args.json:
         print(json.dumps(out, indent=2))
 
