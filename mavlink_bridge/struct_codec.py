@@ -16,8 +16,9 @@ Decoded messages are `Layout.record` tuples: the fields by name in the generated
 tuples), then src_system, src_component, seq and the frame itself, with pymavlink's get_type(), get_msgId(),
 get_srcSystem(), get_srcComponent(), get_seq() and get_msgbuf(). `FrameParser` frames a byte stream: the plant
 link's messages by struct, every other message of the dialect through pymavlink's own decode once the frame and
-its CRC have checked out, and bad bytes as counted `MAVLink_bad_data` (a frame whose CRC fails costs one
-byte and parsing resumes at the next start marker, so a corrupt length cannot swallow the good frames after it).
+its CRC have checked out, and bad bytes as counted `MAVLink_bad_data` (a frame whose CRC fails, or whose id the
+dialect does not have, costs one byte and parsing resumes at the next start marker, so a corrupt length cannot
+swallow the good frames after it).
 
 This is for the plant link only, which is loopback TCP between our own processes and unsigned. The GCS link
 keeps pymavlink's parser, whose handling of arbitrary input has far more users behind it.
@@ -242,8 +243,9 @@ class FrameParser:
             return -(i + 1)
         msg = self._checked(buf, i, crc_end, end, msg_id)
         out.append(msg)
-        # After a bad CRC, resynchronise at the next start marker: the length byte may be the corrupt one.
-        return i + 1 if isinstance(msg, mavlink.MAVLink_bad_data) else end
+        # After a bad CRC or an id outside the dialect (on the plant link only corruption makes one), resynchronise
+        # at the next start marker: the length byte may be the corrupt one, and the frames after it good.
+        return i + 1 if isinstance(msg, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown)) else end
 
     def _checked(self, buf: bytes, i: int, crc_end: int, end: int, msg_id: int) -> Any:
         """The message of the complete frame buf[i:end] (pymavlink's decode once the CRC is right), or

@@ -174,11 +174,23 @@ def test_other_messages_mavlink1_signed_and_unknown_frames_go_through_pymavlink(
     signer = mavlink.MAVLink(None, 1, 200)
     signer.signing.secret_key, signer.signing.sign_outgoing, signer.signing.link_id = bytes(32), True, 0
     signed = PLANT_CODEC["NDIDO_VANE_ANGLES"].cls(5, 0.1, 0.2).pack(signer)
-    unknown = _reframe(PLANT_CODEC["NDIDO_VANE_ANGLES"], b"\x01\x02")[:7] + b"\x99\x99\x00" + b"\x01\x02\x00\x00"
-    messages = FrameParser(PLANT_CODEC).parse(ack.pack(encoder) + v1 + signed + unknown)
-    assert [m.get_type() for m in messages] == ["COMMAND_ACK", "HEARTBEAT", "NDIDO_VANE_ANGLES", "UNKNOWN_39321"]
+    # An id the dialect lacks, claiming 200 bytes: counted, and it costs one byte, not the frame after it.
+    unknown = b"\xfd\xc8\x00\x00\x00\x01\xc8\x99\x99\x00"
+    vane = PLANT_CODEC["NDIDO_VANE_ANGLES"].pack((9, 0.1, 0.2), 1, 1, 200)
+    stream = ack.pack(encoder) + v1 + signed + unknown + vane + bytes(200)
+    kinds = [m.get_type() for m in FrameParser(PLANT_CODEC).parse(stream)]
+    messages = [m for m in FrameParser(PLANT_CODEC).parse(stream) if m.get_type() != "BAD_DATA"]
+    assert [m.get_type() for m in messages] == [
+        "COMMAND_ACK",
+        "HEARTBEAT",
+        "NDIDO_VANE_ANGLES",
+        "UNKNOWN_39321",
+        "NDIDO_VANE_ANGLES",
+    ]
+    assert kinds.count("BAD_DATA") >= 1  # the unknown frame's other bytes, and the zeros
     assert isinstance(messages[0], mavlink.MAVLink_command_ack_message) and messages[0].command == 246
     assert messages[2].time_usec == 5  # a signed frame: pymavlink's decode (the signature is the verifier's job)
+    assert messages[4].time_usec == 9
 
 
 def test_a_link_with_the_codec_counts_a_bad_crc_and_drops_it_as_before(tmp_path: Any) -> None:
