@@ -23,6 +23,8 @@ The service owns the links and the timers and wires them to the rest, one respon
   gcs_messages      setpoint messages, SET_MODE, uploads;     gcs_services     connect-sequence answers
   telemetry         stream scheduler (control-period clock) and message builders
   failsafe          GCS and plant timeouts;  loop_timing  realtime stats;  plant_link  the plant connection
+  gcs_budget        how much GCS input a control period reads and handles (both clocks): the plant exchange
+                    and the control step keep at least 90 % of every period whatever arrives from a GCS
   cli               ``ndido-autopilot``'s command line
 """
 
