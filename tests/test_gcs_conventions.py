@@ -161,6 +161,7 @@ def test_set_standard_mode_fails_for_every_standard_mode_and_changes_nothing(sit
 
 def test_home_position_on_request_and_again_after_every_reset(sitl: Sitl) -> None:
     gcs = sitl.gcs
+    assert gcs.wait_for(_is("GLOBAL_POSITION_INT"), WAIT_S) is not None  # a period flown: home exists
     ack, home = _request(gcs, mavlink.MAVLINK_MSG_ID_HOME_POSITION, kind="HOME_POSITION")
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     assert (home.latitude, home.longitude) == (int(LAT0_DEG * 1e7), int(LON0_DEG * 1e7))  # the fake plant's start
@@ -168,7 +169,8 @@ def test_home_position_on_request_and_again_after_every_reset(sitl: Sitl) -> Non
     assert list(home.q) == [1.0, 0.0, 0.0, 0.0]
 
     gcs.command(mavlink.MAV_CMD_NDIDO_RESET, 150.0, 2000.0)
-    assert gcs.ack(mavlink.MAV_CMD_NDIDO_RESET).result == mavlink.MAV_RESULT_ACCEPTED
+    reset = gcs.ack(mavlink.MAV_CMD_NDIDO_RESET)
+    assert reset is not None and reset.result == mavlink.MAV_RESULT_ACCEPTED, gcs.statustexts[-4:]
     moved = gcs.wait_for(_is("HOME_POSITION"), WAIT_S)  # unasked: home changed
     assert moved is not None and moved.altitude == pytest.approx(2_000_000, abs=1)
     position = gcs.wait_for(_is("GLOBAL_POSITION_INT"), WAIT_S)

@@ -141,12 +141,12 @@ class LinkStatus:
 
     plant_data_fresh: bool = False
     load: float = 0.0  # the last period's compute time as a fraction of the period
-    errors_comm: int = 0  # GCS packets we could not use: bad bytes, unknown IDs, bad signatures, bad content
+    errors_comm: int = 0  # GCS packets not used: bad bytes, unknown IDs, bad signatures, bad content, dropped
     rejected_signature: int = 0
     plant_errors: int = 0
     overruns: int = 0
     non_finite: int = 0
-    plant_drop_rate: int = 0  # plant samples lost of those expected, c% (0.01 %), SYS_STATUS drop_rate_comm
+    drop_rate: int = 0  # c% (0.01 %) dropped over both links: plant samples lost, GCS datagrams dropped
 
 
 class TelemetryBuilder:
@@ -212,7 +212,7 @@ class TelemetryBuilder:
             VOLTAGE_NOT_SENT,
             CURRENT_NOT_SENT,
             REMAINING_NOT_SENT,
-            min(c.plant_drop_rate, 10000),  # drop_rate_comm: plant samples lost (PlantData's counters)
+            min(c.drop_rate, 10000),  # drop_rate_comm: plant samples lost and GCS datagrams dropped
             min(c.errors_comm, 0xFFFF),
             min(c.rejected_signature, 0xFFFF),  # errors_count1: GCS packets with a missing or bad signature
             min(c.plant_errors, 0xFFFF),  # errors_count2: plant packets that did not parse
@@ -376,9 +376,9 @@ class TelemetryBuilder:
         tl = self.v.flight.telemetry
         return mavlink.MAVLink_ndido_observer_message(
             self.clock.time_us,
-            list(map(float, tl[TL_D_HAT : TL_D_HAT + 3])),
-            list(map(float, tl[TL_OMEGA_C : TL_OMEGA_C + 3])),
-            list(map(float, tl[TL_X_C : TL_X_C + 3])),
+            tl[TL_D_HAT : TL_D_HAT + 3].tolist(),
+            tl[TL_OMEGA_C : TL_OMEGA_C + 3].tolist(),
+            tl[TL_X_C : TL_X_C + 3].tolist(),
             self.v.flight.law,
             self.v.commander.custom_mode,
             self.v.flight.saturation,
@@ -404,8 +404,8 @@ class TelemetryBuilder:
             s[S_GYRO + 2],
             pitch,
             flight.flown_mode,  # NDIDO_SETPOINT_KIND numbers the controller's MODE_* (a test checks it)
-            list(map(float, flight.flown_setpoint[:3])),
-            list(map(float, flight.command[:6])),
+            flight.flown_setpoint[:3].tolist(),
+            flight.command[:6].tolist(),
             float(flight.command[6]),
         )
 
