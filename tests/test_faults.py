@@ -40,11 +40,13 @@ from test_autopilot_service import (
 from test_sitl_end_to_end import Launcher
 
 import mavlink_bridge  # noqa: F401
+from autopilot.law.controller import CONTROL_PERIOD_S
+from autopilot.vehicle.failsafe import PLANT_TIMEOUT_S
 from mavlink_bridge.generated import ndido as mavlink
 
 REPO = Path(__file__).resolve().parent.parent
-PLANT_TIMEOUT_MS = 100.0
-ONE_PERIOD_MS = 10.0
+PLANT_TIMEOUT_MS = 1e3 * PLANT_TIMEOUT_S
+ONE_PERIOD_MS = 1e3 * CONTROL_PERIOD_S
 DETECTION_WALL_S = 0.5
 # A 60 s rates maneuver holding q = 0: long enough to be killed in the middle of.
 LONG_HOLD = (
@@ -92,15 +94,15 @@ def test_realtime_plant_sigkill_fails_safe_within_100ms_and_a_restarted_plant_is
         assert hb is not None and hb.system_status == mavlink.MAV_STATE_CRITICAL
         text = gcs.wait_statustext("FAILSAFE: no plant data", 2.0)
         assert text is not None
-        age_ms = float(re.search(r"for (\d+) ms", text).group(1))
+        age_ms = float(re.search(r"for ([\d.]+) ms", text).group(1))
         print(
             f"\nplant SIGKILL -> FAILSAFE heartbeat at the GCS: {1e3 * wall:.1f} ms wall; "
             f"data age at entry {age_ms:g} ms"
         )
         # The age counts from the last sample's arrival, up to a period before the kill: detection is the
         # timeout plus at most one loop wake-up (the loop wakes at least once a period), plus a few periods
-        # for late wake-ups on a loaded machine (measured 100-112 ms with another suite on both cores). The
-        # text gives whole milliseconds, so an age just past the timeout reads as the timeout itself.
+        # for late wake-ups on a loaded machine (measured 100-112 ms with another suite on both cores). The text
+        # gives tenths of a millisecond.
         assert PLANT_TIMEOUT_MS <= age_ms <= PLANT_TIMEOUT_MS + 5 * ONE_PERIOD_MS
         assert wall <= DETECTION_WALL_S
         assert gcs.wait_statustext("aborted", 2.0) is not None  # the maneuver it was flying

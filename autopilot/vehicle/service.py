@@ -387,7 +387,7 @@ class AutopilotService:
         ):
             age_ms = 1e3 * data.age(now)
             commander.enter_failsafe(FailsafeCause.PLANT_LOST)
-            self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"FAILSAFE: no plant data for {age_ms:.0f} ms, trim held")
+            self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"FAILSAFE: no plant data for {age_ms:.1f} ms, trim held")
 
     # --- plant side -----------------------------------------------------------------------------
 
