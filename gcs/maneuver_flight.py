@@ -1,9 +1,9 @@
 """``ndido-gcs maneuver``: upload a scenario, start it onboard, follow it, and score it from the telemetry.
 
-1. The tracking streams go to the control rate, 100 Hz of *simulation* time (the vehicle counts
-   intervals on its period clock), so the record is complete whatever the lockstep speed.
-2. The scenario file is uploaded in NDIDO_MANEUVER_UPLOAD chunks, each acknowledged; the vehicle
+1. The scenario file is uploaded in NDIDO_MANEUVER_UPLOAD chunks, each acknowledged; the vehicle
    refuses one it cannot fly (another airframe, the rig, outside the envelope) and says why.
+2. The tracking streams go to the control rate, 100 Hz of *simulation* time (the vehicle counts
+   intervals on its period clock), so the record is complete whatever the lockstep speed.
 3. MAV_CMD_NDIDO_MANEUVER_START resets the plant to the scenario's initial condition and starts the
    timed segments onboard (IN_PROGRESS until the plant has reset).
 4. The GCS follows NDIDO_MANEUVER_STATUS to its end, with a progress bar of maneuver time, while the
@@ -151,9 +151,11 @@ def fly(
     record = FlightRecord(scenario, upload_id)
     vehicle.listeners.append(record.take)
     try:
-        request_streams(vehicle, CONTROL_PERIOD_US)
+        # The upload first, at the default rates: every period of four streams, at --speed max dozens of
+        # periods a wall second, can outrun a loaded ground station, and the chunks' ACKs would queue behind them.
         upload(vehicle, text.encode(), upload_id, scenario.name)
         law = active_law(vehicle)
+        request_streams(vehicle, CONTROL_PERIOD_US)
         started = time.monotonic()
         start(vehicle, record)
         _follow(vehicle, record, progress)

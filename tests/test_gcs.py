@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from rrd_reading import component_rows, temporal_chunks, verify_rrd
 from sitl_harness import read_until
-from test_sitl_end_to_end import Launcher  # the launcher harness, shared with the SITL's own end-to-end test
+from test_sitl_end_to_end import STARTUP_TIMEOUT_S, Launcher  # the launcher harness, shared with the SITL's own test
 
 import mavlink_bridge  # noqa: F401
 from mavlink_bridge.link import free_udp_port
@@ -65,9 +65,10 @@ def gcs(tmp_path_factory) -> GcsRunner:
     try:
         launcher.wait_started()
         runner = GcsRunner(port, work)
-        deadline = time.monotonic() + 60.0
+        # The autopilot heartbeats after its warm-up, which on a cold numba cache compiles the controller.
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
         answered = False
-        while not answered and time.monotonic() < deadline:  # the autopilot warms up before its first heartbeat
+        while not answered and time.monotonic() < deadline:
             answered = runner.run("--heartbeat-timeout", "2", "status").returncode == 0
         assert answered, f"the SITL never answered a status: {launcher.stderr_path.read_text()[-3000:]}"
         yield runner
