@@ -19,7 +19,7 @@ from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -74,6 +74,8 @@ TRIM_CONTROLS = normalised(TRIM.command)
 class PlantProcess:
     """`python -m sitl_plant.server --port 0 ...`, its endpoint parsed from the startup line."""
 
+    started: ClassVar[list[PlantProcess]] = []  # every one of this module's plants: killed at its end, whatever failed
+
     def __init__(self, tmp: Path, *args: str) -> None:
         self.stderr_path = tmp / f"plant-{os.getpid()}-{time.monotonic_ns()}.stderr"
         self._stderr = self.stderr_path.open("w")
@@ -83,6 +85,7 @@ class PlantProcess:
             stderr=self._stderr,
             text=True,
         )
+        PlantProcess.started.append(self)
         self._lines: queue.Queue[str] = queue.Queue()
         threading.Thread(target=self._read_stdout, daemon=True).start()
         self.port = self._wait_listening()
@@ -122,6 +125,15 @@ class PlantProcess:
             self.proc.kill()
             self.proc.wait(5)
         self._stderr.close()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def no_plant_outlives_the_module() -> Iterator[None]:
+    """A test that fails between a start and its stop must not leave a plant running (and its port bound)."""
+    yield
+    for plant in PlantProcess.started:
+        plant.kill()
+    PlantProcess.started.clear()
 
 
 @pytest.fixture(scope="module")
