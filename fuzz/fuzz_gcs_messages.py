@@ -67,7 +67,7 @@ with atheris.instrument_imports(include=PROTOCOL_MODULES):
     from autopilot.vehicle.service import GCS_MESSAGE_TYPES, AutopilotService, Options
     from autopilot.vehicle.vehicle_config import VehicleConfig
     from mavlink_bridge.generated import ndido as mavlink
-    from mavlink_bridge.link import Link
+    from mavlink_bridge.link import Link, PymavlinkParser
 
 HANDLED = GCS_MESSAGE_TYPES  # every message the autopilot acts on from a GCS
 INT_BITS = {"int8_t": 8, "uint8_t": 8, "int16_t": 16, "uint16_t": 16, "int32_t": 32, "uint32_t": 32}
@@ -140,8 +140,8 @@ def check_invariants(s: AutopilotService) -> None:
 def test_one_input(data: bytes) -> None:
     fdp = atheris.FuzzedDataProvider(data)
     raw = structured(fdp) if data[:1] and data[0] & 1 else data
-    parser = Link._new_parser()  # the GCS link's own parser: robust, keyless
-    for msg in parser.parse_buffer(raw) or []:
+    parser = PymavlinkParser()  # the GCS link's own parser: robust, keyless
+    for msg in parser.parse(raw):
         if isinstance(msg, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
             continue
         SERVICE._on_gcs_message(msg)  # what _service_gcs calls, without its catch-all: an exception is a finding

@@ -147,8 +147,9 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
-class _PymavlinkParser:
-    """pymavlink's own parser, drained to the last message of each chunk of input."""
+class PymavlinkParser:
+    """pymavlink's own parser, drained to the last message of each chunk of input: every link's but the plant's
+    (its struct codec), the GCS link's among them."""
 
     def __init__(self) -> None:
         # Keyless on purpose: a keyed pymavlink object verifies signatures itself, with issue #961.
@@ -304,8 +305,8 @@ class Link:
         self._read_timeout: float | None = None  # receive_wait's SO_RCVTIMEO (None: a non-blocking socket)
         self._parser = self._new_parser()  # a new stream must not inherit half a packet
 
-    def _new_parser(self) -> _PymavlinkParser | FrameParser:
-        return FrameParser(self._codec) if self._codec is not None else _PymavlinkParser()
+    def _new_parser(self) -> PymavlinkParser | FrameParser:
+        return FrameParser(self._codec) if self._codec is not None else PymavlinkParser()
 
     # --- state --------------------------------------------------------------------------------
 

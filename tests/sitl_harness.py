@@ -42,6 +42,13 @@ def read_until(stream: IO[str], fragment: str, timeout: float) -> float | None:
     return None
 
 
+def cpu_seconds(pid: int) -> float:
+    """User plus system CPU time of a process so far (Linux /proc): unlike a rate over wall time, what other load
+    on the machine barely changes."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime (fields 14, 15)
+
+
 def alive(pid: int) -> bool:
     """Running (not gone, not a zombie)."""
     try:

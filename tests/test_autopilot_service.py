@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from sitl_harness import cpu_seconds
 
 import mavlink_bridge  # noqa: F401
 from autopilot.law.parameters import TABLE
@@ -1054,19 +1055,27 @@ def test_lockstep_cobra_matches_ndido_sim(tmp_path: Path) -> None:
     assert rates.max() < 1e-3 and alpha_err < 1e-3
 
 
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc for a process's CPU time")
 def test_lockstep_keeps_up_with_real_time_against_a_trim_plant(tmp_path: Path) -> None:
-    """The design bound: one exchange per control period of wall time, or a realtime SITL could not run. How
-    far beyond it lockstep goes is a benchmark's figure (bench/sitl_timing.py), not a test's."""
+    """The design bound: the autopilot's work per exchange fits in a control period, or a realtime SITL could not
+    run. Asserted on its CPU time per exchange, which a loaded machine does not change much (the exchanges per
+    wall second it does: 99/s was seen with the suite on both cores). How far beyond it lockstep goes is a
+    benchmark's figure (bench/sitl_timing.py), not a test's."""
     from autopilot.law.controller import CONTROL_PERIOD_S
 
     rig = Sitl(tmp_path, plant=FakePlant(physics=False, pace=None))
+    pid = rig.autopilot.proc.pid
     try:
         rig.gcs.drain(0.5)
-        n0, t0 = rig.plant.exchanges, time.monotonic()
+        n0, cpu0, t0 = rig.plant.exchanges, cpu_seconds(pid), time.monotonic()
         rig.gcs.drain(3.0)
-        rate = (rig.plant.exchanges - n0) / (time.monotonic() - t0)
-        print(f"\nlockstep exchanges/s against the trim plant: {rate:.0f}")
-        assert rate > 1.0 / CONTROL_PERIOD_S
+        exchanges, cpu, wall = rig.plant.exchanges - n0, cpu_seconds(pid) - cpu0, time.monotonic() - t0
+        print(
+            f"\nlockstep against the trim plant: {exchanges / wall:.0f} exchanges/s, "
+            f"autopilot CPU {1e3 * cpu / max(exchanges, 1):.3f} ms per exchange"
+        )
+        assert exchanges > 0
+        assert cpu / exchanges < CONTROL_PERIOD_S
     finally:
         rc, _ = rig.stop()
     assert rc == 0
