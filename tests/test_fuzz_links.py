@@ -398,7 +398,7 @@ def test_lockstep_gcs_flood_keeps_the_vehicle_clock(lockstep_sitl: Sitl) -> None
 def test_plant_link_garbage_and_extreme_sensors(sitl: Sitl) -> None:
     plant: FuzzPlant = sitl.plant  # type: ignore[assignment]
     before = sys_status(sitl)
-    controls0, bad0 = plant.controls, plant.bad_controls
+    controls0, bad0, ticks0 = plant.controls, plant.bad_controls, plant.exchanges
     plant.fuzzing = True
     end = time.monotonic() + PHASE_S
     try:
@@ -411,12 +411,17 @@ def test_plant_link_garbage_and_extreme_sensors(sitl: Sitl) -> None:
         f"\nplant junk: loop {hz:.2f} Hz; plant sent {plant.junk_sent} junk packets; errors_count2 "
         f"{before.errors_count2} -> {after.errors_count2}, non-finite ticks {before.errors_count4} -> "
         f"{after.errors_count4}; {plant.controls - controls0} actuator commands, "
-        f"{plant.bad_controls - bad0} non-finite or beyond 1"
+        f"{plant.bad_controls - bad0} non-finite or beyond 1, for {plant.exchanges - ticks0} ticks sent"
     )
     assert_realtime_rate(hz, before, after, "plant junk")
     assert after.errors_count2 > before.errors_count2  # the plant's bad packets are counted
     assert after.errors_count4 > before.errors_count4  # and its non-finite ticks (not flown)
-    assert plant.controls - controls0 > 0.9 * 100 * PHASE_S * hz / 100.0
+    # Every tick the plant sent between its junk is answered (but the few still in flight at the end). Counted
+    # against the ticks sent, not 100 Hz of wall time: this plant is a thread of the test process, which a loaded
+    # machine can slow below its rate (96 ticks in 3 s was seen).
+    ticks = plant.exchanges - ticks0
+    assert ticks > 0 and plant.junk_sent > 0
+    assert plant.controls - controls0 >= 0.9 * ticks
     assert plant.bad_controls == bad0  # never a non-finite or out-of-range command to the surfaces
     assert math.isfinite(hz)
 
