@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -48,6 +49,8 @@ def configure() -> None:
                 shutil.rmtree(stale, ignore_errors=True)
     except OSError:
         pass  # a read-only home: numba falls back to its own locations
-    import numba  # imported here, after NUMBA_CACHE_DIR is set
-
-    numba.config.CACHE_DIR = str(folder)
+    # numba reads NUMBA_CACHE_DIR when it is imported; only one imported before us needs telling. Not importing it
+    # here keeps it out of the processes that never compile (the ground station: a second off every start).
+    numba = sys.modules.get("numba")
+    if numba is not None:
+        numba.config.CACHE_DIR = str(folder)

@@ -1,7 +1,7 @@
 """`ndido-gcs` against a running `ndido-sitl`: real launcher, plant and autopilot processes, and the GCS
 as a child process with its real UDP socket, tlog and Rerun recording.
 
-One SITL (lockstep, --speed max, perfect sensors) serves the whole module; the tests run in order on one
+One SITL (lockstep at SITL_SPEED, perfect sensors) serves the whole module; the tests run in order on one
 xdist worker (the `gcs-sitl` group). Each GCS invocation binds the SITL's GCS port for its lifetime, as
 QGroundControl would.
 """
@@ -30,6 +30,10 @@ from mavlink_bridge.link import free_udp_port
 REPO = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.xdist_group("gcs-sitl")
 GCS_TIMEOUT_S = 120.0
+# Lockstep at --speed max spins a CPU for the module's whole ten minutes, mostly between the GCS's commands, and
+# slows every other test on a 2-core machine; 5x real time flies this module's maneuvers (about 90 s of sim
+# time) in under 20 s of wall time at a fifth of a CPU. The metrics do not depend on the speed (lockstep).
+SITL_SPEED = "5"
 
 
 class GcsRunner:
@@ -61,7 +65,7 @@ def gcs(tmp_path_factory) -> GcsRunner:
     # The design plant: the GCS scores what the vehicle measured, and with perfect sensors on the design plant
     # that is the true state ndido-sim scores, so the two sets of metrics can be compared to the float32 of the
     # wire (on the truth plant the vanes' and the IMU's dynamics sit between them; test_sitl_end_to_end flies it).
-    launcher = Launcher(port, work / "sitl", extra=("--plant", "design"))
+    launcher = Launcher(port, work / "sitl", speed=SITL_SPEED, extra=("--plant", "design"))
     try:
         launcher.wait_started()
         runner = GcsRunner(port, work)
@@ -315,7 +319,7 @@ def test_signed_vehicle_obeys_only_the_keyed_ground_station(tmp_path: Path) -> N
     key = tmp_path / "key.txt"
     key.write_text("  correct horse battery staple \n")  # surrounding whitespace is stripped
     port = free_udp_port()
-    launcher = Launcher(port, tmp_path / "sitl", extra=("--signing-key-file", str(key)))
+    launcher = Launcher(port, tmp_path / "sitl", speed=SITL_SPEED, extra=("--signing-key-file", str(key)))
     runner = GcsRunner(port, tmp_path)
     try:
         launcher.wait_started()
