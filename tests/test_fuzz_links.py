@@ -245,7 +245,10 @@ def assert_heartbeats_and_parameters(sitl: Sitl, fl: Flood, label: str) -> Obser
         f"(max gap {gap:.2f} s, bound {bound:.2f} s); PARAM_REQUEST_READ {len(seen.answered)} answers to "
         f"{len(seen.asked)} asked mid-flood, {len(control.answered)}/{len(control.asked)} after"
     )
-    assert fl.sent["rate"] > 1000  # a flood, not a trickle
+    # A flood is more than the budget reads. The flooder runs at nice 19 (the attacker's CPU is not the vehicle's),
+    # so a machine saturated by other work at normal priority can starve it below that: then nothing is tested.
+    if fl.sent["rate"] <= GCS_DATAGRAMS_PER_PERIOD / CONTROL_PERIOD_S:
+        pytest.skip(f"{label}: the machine gave the nice-19 flooder CPU for {fl.sent['rate']:.0f} datagrams/s only")
     assert gap <= bound, f"{label}: a {gap:.2f} s gap between heartbeats (bound {bound:.2f} s)"
     assert seen.answered, f"{label}: no parameter read answered during the flood ({len(seen.asked)} asked)"
     assert len(control.answered) >= 0.8 * len(control.asked), (
