@@ -50,7 +50,7 @@ def configure() -> None:
     except OSError:
         pass  # a read-only home: numba falls back to its own locations
     # numba reads NUMBA_CACHE_DIR when it is imported; only one imported before us needs telling. Not importing it
-    # here keeps it out of the processes that never compile (the ground station: a second off every start).
+    # here keeps it (about a second) out of a process that never compiles.
     numba = sys.modules.get("numba")
     if numba is not None:
         numba.config.CACHE_DIR = str(folder)
