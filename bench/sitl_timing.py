@@ -254,6 +254,17 @@ def bare_peer(port: int) -> None:
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     parser = mavlink.MAVLink(None, 0, 0)
     controls = [0.0] * N_CONTROLS
+    while (msgs := _bare_receive(sock, parser)) is not None:
+        for msg in msgs:
+            if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
+                answer = mavlink.MAVLink_hil_actuator_controls_message(msg.time_usec, controls, 129, 0)
+                sock.sendall(answer.pack(mav))
+                mav.seq = (mav.seq + 1) % 256
+
+
+def _bare_receive(sock: socket.socket, parser: Any) -> list[Any] | None:
+    """The bare exchange's read, on either end: wait for data, then every message in it; None once the peer has
+    closed."""
     while True:
         select.select([sock], [], [], 1.0)
         try:
@@ -261,14 +272,12 @@ def bare_peer(port: int) -> None:
         except BlockingIOError:
             continue
         if not data:
-            return
-        msg = parser.parse_char(data)
-        while msg is not None:
-            if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
-                answer = mavlink.MAVLink_hil_actuator_controls_message(msg.time_usec, controls, 129, 0)
-                sock.sendall(answer.pack(mav))
-                mav.seq = (mav.seq + 1) % 256
+            return None
+        msgs, msg = [], parser.parse_char(data)
+        while msg is not None:  # parse_char hands out one message per call: drain to None
+            msgs.append(msg)
             msg = parser.parse_char(b"")
+        return msgs
 
 
 def bare_exchange(seconds: float) -> BareExchange:
@@ -293,17 +302,11 @@ def bare_exchange(seconds: float) -> BareExchange:
             sensor.time_usec = t_us
             sock.sendall(sensor.pack(mav))
             mav.seq = (mav.seq + 1) % 256
-            while True:
-                select.select([sock], [], [], 1.0)
-                try:
-                    data = sock.recv(65536)
-                except BlockingIOError:
-                    continue
-                msg = parser.parse_char(data)
-                while msg is not None:
+            while (msgs := _bare_receive(sock, parser)) is not None:
+                for msg in msgs:
                     if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS and msg.time_usec == t_us:
                         return
-                    msg = parser.parse_char(b"")
+            raise RuntimeError("the bare exchange's peer closed its socket")
 
         n, t_us = 0, 0
         warm_end = time.monotonic() + 0.5

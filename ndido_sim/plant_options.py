@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ndido_sim.errors import UsageError
-from sitl_plant.aircraft.truth import DEFAULT_PLANT, EFFECTS, PLANTS
+from sitl_plant.aircraft.truth import DEFAULT_PLANT, EFFECTS, PLANT_HELP, PLANTS
 
 
 @dataclass(frozen=True)
@@ -42,10 +42,7 @@ def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
         "--plant",
         choices=PLANTS,
         default=DEFAULT_PLANT,
-        help=(
-            "truth: the vehicle file's truth model (unsteady aerodynamics, servo, sensor and computation dynamics, "
-            "each from its source); design: the model the controller inverts (default %(default)s)"
-        ),
+        help=PLANT_HELP,
     )
     parser.add_argument(
         "--effects",

@@ -43,7 +43,7 @@ from mavlink_bridge.identities import PLANT_PORT, VEHICLE_GCS_ENDPOINT
 from mavlink_bridge.link import LinkError, check_exposure
 from ndido_process.cli_arguments import nonnegative_int, port_number, speed_factor
 from ndido_process.stop_flag import StopFlag
-from sitl_plant.aircraft.truth import DEFAULT_PLANT, PLANTS
+from sitl_plant.aircraft.truth import DEFAULT_PLANT, PLANT_HELP, PLANTS
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES
 
 PROG = "ndido-sitl"
@@ -274,8 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--plant",
         choices=PLANTS,
         default=DEFAULT_PLANT,
-        help="the plant flown: the vehicle file's truth model, or the design model the autopilot carries "
-        "(default %(default)s)",
+        help=PLANT_HELP,
     )
     parser.add_argument("--seed", type=_seed, default="0", help="plant sensor-noise seed (default 0)")
     parser.add_argument(

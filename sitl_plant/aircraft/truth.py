@@ -53,6 +53,10 @@ ZERO_ALLOWED = frozenset({("unsteady_aero", "tau1_c_per_v")})  # figures for whi
 RIG_ONLY = frozenset({"tunnel_unsteadiness"})
 PLANTS = ("truth", "design")  # what --plant chooses: every enabled effect, or none
 DEFAULT_PLANT = PLANTS[0]
+PLANT_HELP = (  # the --plant option's help, on every command line that has it
+    "truth: the vehicle file's truth model (unsteady aerodynamics, servo, sensor and computation dynamics, each "
+    "from its source); design: the model the autopilot carries and the law inverts (default %(default)s)"
+)
 
 
 class TruthModelError(ValueError):

@@ -23,7 +23,7 @@ from mavlink_bridge.tlog import SITL_FLUSH_DELAY_S, TlogRecorder
 from ndido_process.cli_arguments import nonnegative_int, port_number, speed_factor
 from ndido_process.realtime import use_realtime_scheduling
 from ndido_process.stop_flag import StopFlag
-from sitl_plant.aircraft.truth import DEFAULT_PLANT, PLANTS
+from sitl_plant.aircraft.truth import DEFAULT_PLANT, PLANT_HELP, PLANTS
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, Vehicle, VehicleError, load_vehicle
 from sitl_plant.models.integrator import period_schedule
 from sitl_plant.sensors import SAMPLE_PERIOD_S
@@ -87,10 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--plant",
         choices=PLANTS,
         default=DEFAULT_PLANT,
-        help=(
-            "truth: the vehicle file's truth model (unsteady aerodynamics, servo, sensor and computation dynamics, "
-            "each sourced); design: the model the autopilot carries (default %(default)s)"
-        ),
+        help=PLANT_HELP,
     )
     parser.add_argument(
         "--seed", type=nonnegative_int, default=0, help="sensor-noise and turn-on-bias seed (default 0)"
