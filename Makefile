@@ -26,7 +26,7 @@ SPEED    ?= 1
 demo: $(STAMP)
 	$(BIN)/python -m gcs.demo --maneuver $(MANEUVER) --law $(LAW) --speed $(SPEED) $(ARGS)
 
-## sim-demo: the in-process simulator: trims (open-loop modes), the Cobra under every law (nominal and +30%
+## sim-demo: the in-process simulator: trims (open-loop modes), the Cobra under all seven laws (nominal and +30%
 ##           aerodynamic moments, on the truth plant and the design model), the rig's pre-test alpha pulse
 ##           and the tunnel test, figures in runs/sim-demo/
 sim-demo: $(STAMP)
@@ -35,7 +35,7 @@ sim-demo: $(STAMP)
 	$(BIN)/ndido-sim trim --vehicle scale-model --rig --alpha-deg 20
 	@echo
 	@mkdir -p runs/sim-demo
-	$(BIN)/ndido-sim compare cobra --laws ndi,ndi-do,indi --plot runs/sim-demo/cobra.png
+	$(BIN)/ndido-sim compare cobra --plot runs/sim-demo/cobra.png
 	@echo
 	$(BIN)/ndido-sim compare cobra --laws ndi,ndi-do --aero-moment-scale 0.3 --plot runs/sim-demo/cobra-moments-plus-30pct.png
 	@echo

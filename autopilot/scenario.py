@@ -82,6 +82,20 @@ class Scenario:
     def surface_mask(self) -> int:
         return SURFACE_MASKS[self.surfaces]
 
+    @property
+    def primary_metric(self) -> str:
+        """The RMSE that ranks runs: the angular channel the scenario commands hardest (largest |value|).
+
+        Cobra: rmse_q_deg_s; the alpha pulses: rmse_alpha_deg; Split-S: rmse_p_deg_s;
+        the climbing turn: rmse_chi_deg. Speed is left out (its commands are absolute, not excursions).
+        """
+        angular = [name for name, degrees in CHANNELS[self.mode] if degrees]
+        commanded = {
+            name: max((abs(v) for s in self.segments if isinstance(v := s.values.get(name), int | float)), default=-1.0)
+            for name in angular
+        }
+        return "rmse_" + max(angular, key=lambda name: commanded[name])  # max() keeps the first of equals
+
     def error_bound_si(self) -> float:
         return self.error_bound if self.mode == "trajectory" else math.radians(self.error_bound)
 

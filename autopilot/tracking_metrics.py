@@ -17,6 +17,7 @@ import numpy as np
 from autopilot.scenario import CHANNELS
 
 SETTLING_WINDOW_S = (9.0, 15.0)  # Table 3's settling-phase window
+CHATTER_BAND_HZ = 5.0  # the chattering index is the share of the surface commands' power above this
 
 # Flight-state columns of a record row.
 T_TIME, T_SPEED, T_ALPHA, T_BETA, T_MU, T_GAMMA, T_CHI, T_P, T_Q, T_R, T_PHI, T_THETA, T_PSI, T_ALTITUDE = range(14)
@@ -50,6 +51,52 @@ def _last(values: np.ndarray) -> float:
     return float(values[-1]) if values.size else math.nan
 
 
+STILL_RAD = 1e-9  # a surface whose command moves less than this about its mean is still (rounding, not motion)
+
+
+def _flown_span(commands: np.ndarray) -> np.ndarray | None:
+    """The command rows from the first to the last flown one, the inner rows a GCS record lost filled by
+    linear interpolation (a spectrum needs evenly spaced samples); None with fewer than two flown rows."""
+    flown = np.all(np.isfinite(commands), axis=1)
+    rows = np.flatnonzero(flown)
+    if rows.size < 2:
+        return None
+    span, flown = commands[rows[0] : rows[-1] + 1], flown[rows[0] : rows[-1] + 1]
+    if flown.all():
+        return span
+    index = np.arange(span.shape[0])
+    return np.column_stack([np.interp(index, index[flown], span[flown, j]) for j in range(span.shape[1])])
+
+
+def control_activity(commands: np.ndarray, period_s: float) -> tuple[float, np.ndarray]:
+    """RMS of the surface-command rate (rad/s): of the rate vector's norm, and of each surface's.
+
+    Rates are taken between consecutive flown rows only (a row a GCS record lost is no sample of the rate)."""
+    rate = np.diff(commands, axis=0) / period_s
+    rate = rate[np.all(np.isfinite(rate), axis=1)]
+    if rate.shape[0] == 0:
+        return math.nan, np.full(commands.shape[1], math.nan)
+    per_surface = np.sqrt(np.mean(rate**2, axis=0))
+    return float(np.sqrt(np.sum(per_surface**2))), per_surface
+
+
+def chattering_index(commands: np.ndarray, period_s: float, band_hz: float = CHATTER_BAND_HZ) -> float:
+    """The fraction of the surface commands' power above `band_hz` (0 for still surfaces, NaN unknown).
+
+    Each surface's command less its mean, by its periodogram; the powers add over the surfaces, so the
+    figure is that of the command vector. A Cobra's steps put some power above 5 Hz of their own; a law
+    that switches adds to it."""
+    span = _flown_span(commands)
+    if span is None or span.shape[0] < 4 or not period_s > 0.0:
+        return math.nan
+    moving = span - span.mean(axis=0)
+    moving[:, np.max(np.abs(moving), axis=0) < STILL_RAD] = 0.0
+    spectrum = np.abs(np.fft.rfft(moving, axis=0)) ** 2
+    frequency = np.fft.rfftfreq(span.shape[0], period_s)
+    total = float(np.sum(spectrum[frequency > 0.0]))
+    return float(np.sum(spectrum[frequency > band_hz])) / total if total > 0.0 else 0.0
+
+
 def tracking_metrics(
     mode: str,
     record: np.ndarray,
@@ -57,12 +104,19 @@ def tracking_metrics(
     surface_commands: np.ndarray,
     surface_limits: np.ndarray,
     surface_names: Sequence[str],
+    primary_metric: str | None = None,
+    perfect_sensor_metrics: dict[str, float] | None = None,
 ) -> dict[str, float]:
     """Tracking metrics in deg, deg/s (or m/s), as ``ndido-sim run --json`` reports them.
 
     record: (n + 1, N_TRUTH), row k the state at the start of period k (row n: after the last);
     setpoints: (n, 3+) the scenario's commands of each period (SI, rad); surface_commands: (n, 6) rad;
-    surface_limits: (6,) rad. A row missing in a GCS record is NaN and is left out of every figure.
+    surface_limits: (6,) rad. A row missing in a GCS record is NaN and is left out of every figure
+    (the chattering index's spectrum interpolates across the inner ones).
+
+    noise_sensitivity: the primary RMSE (`primary_metric`, Scenario.primary_metric) of this flight divided
+    by that of the same flight with perfect sensors (`perfect_sensor_metrics`, its metrics); NaN without
+    them (a GCS record has no perfect twin).
     """
     end_of_period = record[1:]  # the state at the end of each period, against that period's command
     out: dict[str, float] = {}
@@ -87,14 +141,35 @@ def tracking_metrics(
     )
     flown = np.all(np.isfinite(surface_commands), axis=1)
     saturated = np.abs(surface_commands[flown]) >= surface_limits - 1e-9
+    if primary_metric is not None and perfect_sensor_metrics is not None:
+        reference = perfect_sensor_metrics.get(primary_metric, math.nan)
+        out["noise_sensitivity"] = out[primary_metric] / reference if reference > 0.0 else math.nan
+    else:
+        out["noise_sensitivity"] = math.nan
+    period = _period(t)
+    activity, per_surface = control_activity(surface_commands, period)
+    out["control_activity_deg_s"] = math.degrees(activity)
+    out["chattering_index"] = chattering_index(surface_commands, period)
     for j, name in enumerate(surface_names):
         out[f"saturation_{name}"] = float(np.mean(saturated[:, j])) if saturated.size else 0.0
+    for j, name in enumerate(surface_names):
+        out[f"activity_{name}"] = math.degrees(per_surface[j])
     return out
 
 
+def _period(time_s: np.ndarray) -> float:
+    """The record's sample period (s): its rows are one control period apart."""
+    steps = np.diff(time_s[np.isfinite(time_s)])
+    return float(np.median(steps)) if steps.size else math.nan
+
+
+PER_SURFACE = {"saturation_": "saturated fraction of time", "activity_": "command rate RMS, deg/s"}
+
+
 def format_metrics(metrics: dict[str, float]) -> list[str]:
-    """Indented lines of a metrics dict for a terminal: the tracking figures, then the saturated fractions."""
-    lines = [f"  {k:<34s}{v:12.4f}" for k, v in metrics.items() if not k.startswith("saturation_")]
-    lines.append("  saturated fraction of time:")
-    lines += [f"    {k[11:]:<32s}{v:12.3f}" for k, v in metrics.items() if k.startswith("saturation_")]
+    """Indented lines of a metrics dict for a terminal: the tracking figures, then the per-surface ones."""
+    lines = [f"  {k:<34s}{v:12.4f}" for k, v in metrics.items() if not k.startswith(tuple(PER_SURFACE))]
+    for prefix, title in PER_SURFACE.items():
+        lines.append(f"  {title}:")
+        lines += [f"    {k[len(prefix) :]:<32s}{v:12.3f}" for k, v in metrics.items() if k.startswith(prefix)]
     return lines

@@ -111,11 +111,11 @@ def main(argv: list[str] | None = None) -> None:
     if args.json:
         print(json.dumps({"budget_us": BUDGET_US, "cases": cases}, indent=2))
         return
-    print(f"{'mode':<13}{'law':<8}{'compiled p50':>13}{'p99':>8}{'from Python p50':>17}{'p99':>8}{'budget/p99':>12}")
+    print(f"{'mode':<13}{'law':<10}{'compiled p50':>13}{'p99':>8}{'from Python p50':>17}{'p99':>8}{'budget/p99':>12}")
     for c in cases:
         k, py = c["compiled_us"], c["python_call_us"]
         print(
-            f"{c['mode']:<13}{c['law']:<8}{k['p50']:11.2f}us{k['p99']:6.2f}us{py['p50']:15.2f}us"
+            f"{c['mode']:<13}{c['law']:<10}{k['p50']:11.2f}us{k['p99']:6.2f}us{py['p50']:15.2f}us"
             f"{py['p99']:6.2f}us{BUDGET_US / py['p99']:11.1f}x"
         )
 

@@ -3,7 +3,8 @@
 It times our numba-compiled open-loop simulator flying the full-scale vehicle from its level trim (200 m/s,
 3000 m), and the whole closed loop of `ndido-sim run cobra --law ndi-do` (sensors, controller at 100 Hz), each
 on the design plant (the model the autopilot carries) and on the truth plant (every effect the vehicle file
-enables: docs/model.md, "Truth against design"), for 30 simulated seconds at 1 ms RK4 steps with commands
+enables: docs/model.md, "Truth against design"), and that closed loop on the truth plant under every other law,
+for 30 simulated seconds at 1 ms RK4 steps with commands
 zero-order-held at 100 Hz, after an untimed warm-up run that absorbs the one-off numba compile (reported
 separately); and JSBSim 1.3's bundled F-16 script (scripts/f16_test.xml, at the script's own 120 Hz rate) for the
 same simulated time; all on one CPU, several times each. It reports real-time factors (simulated seconds per wall
@@ -232,7 +233,8 @@ def closed_loop_case(step_s: float, plant: str, scenario_name: str = "cobra", la
         f"ours: ndido-sim run {scenario_name} --law {law} --plant {plant} (full closed loop, sensors, "
         f"controller at {1 / CONTROL_PERIOD_S:g} Hz), RK4 {1e3 * step_s:g} ms"
     )
-    return Case(f"ours-{scenario_name}-{plant}", description, prepare, lambda: "numba compile or cache load")
+    name = f"ours-{scenario_name}-{plant}" + ("" if law == "ndi-do" else f"-{law}")
+    return Case(name, description, prepare, lambda: "numba compile or cache load")
 
 
 # --- case: JSBSim's bundled F-16 script ----------------------------------------------------------------------
@@ -309,12 +311,12 @@ def ratios(results: list[SpeedResult], reference: str = REFERENCE_CASE) -> dict[
 
 def format_table(results: list[SpeedResult], cpu: int | None) -> str:
     """A plain-text table of the figures, the ratios and the warm-up costs."""
-    head = f"{'case':<19} {'step':>9} {'rate':>8} {'steps':>7} {'sim':>6} {'RT best':>8} {'RT med':>8}"
+    head = f"{'case':<26} {'step':>9} {'rate':>8} {'steps':>7} {'sim':>6} {'RT best':>8} {'RT med':>8}"
     head += f" {'us/step best':>12} {'us/step med':>11}"
     lines = [head, "-" * len(head)]
     for r in results:
         lines.append(
-            f"{r.name:<19} {1e3 * r.step_s:>6.3f} ms {r.rate_hz:>5.0f} Hz {r.steps:>7d} {r.sim_seconds:>4.1f} s"
+            f"{r.name:<26} {1e3 * r.step_s:>6.3f} ms {r.rate_hz:>5.0f} Hz {r.steps:>7d} {r.sim_seconds:>4.1f} s"
             f" {r.rt_best:>7.0f}x {r.rt_median:>7.0f}x {r.us_per_step_best:>12.2f} {r.us_per_step_median:>11.2f}"
         )
     lines.append("")
@@ -380,12 +382,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run_cases(args: argparse.Namespace) -> list[SpeedResult]:
+    from autopilot.law.parameters import LAW_NAMES  # lazily, as below
     from sitl_plant.aircraft.truth import PLANTS  # lazily: after --cold-compile has chosen the numba cache
 
     step_s = args.step_ms / 1e3
     builders: list[Callable[[], Case]] = [
         *(functools.partial(open_loop_case, step_s, plant) for plant in PLANTS),
         *(functools.partial(closed_loop_case, step_s, plant) for plant in PLANTS),
+        # every other law on the truth plant: each keeps the closed loop's speed (issue: seven laws)
+        *(functools.partial(closed_loop_case, step_s, "truth", law=law) for law in LAW_NAMES if law != "ndi-do"),
         jsbsim_f16_case,
     ]
     return [measure(build, args.duration, args.repeats) for build in builders]

@@ -4,6 +4,7 @@ Subcommands:
   trim     trim the airframe and print its open-loop modes
   run      fly a scenario under one law and print its tracking metrics
   compare  fly a scenario under several laws and print them side by side
+  sweep, montecarlo, reproduce, tune: in their own modules
 
 Exit codes: 0 success, 2 bad input or no solution (with the reason on stderr).
 """
@@ -17,11 +18,11 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from autopilot.law.parameters import LAW_NAMES, ParameterError
+from autopilot.law.parameters import LAW_NAMES, ParameterError, ParameterSet
 from autopilot.scenario import SENSOR_MODELS, ScenarioError, load_scenario, shipped_scenarios
-from autopilot.tracking_metrics import format_metrics
+from autopilot.tracking_metrics import PER_SURFACE, format_metrics
 from ndido_process.cli_arguments import finite_number
-from ndido_sim import montecarlo, reproduce, sweeps
+from ndido_sim import law_tuning, montecarlo, reproduce, sweeps
 from ndido_sim.errors import EXIT_BAD_INPUT, UsageError
 from ndido_sim.plant_options import PlantChoice, add_plant_arguments, plant_choice
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, VehicleError, load_vehicle
@@ -81,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_flight_options(compare)
     compare.set_defaults(handler=run_compare)
-    for module in (sweeps, montecarlo, reproduce):  # the subcommands that live in their own modules
+    for module in (sweeps, montecarlo, reproduce, law_tuning):  # the subcommands that live in their own modules
         module.add_subcommand(sub)
     return parser
 
@@ -104,6 +105,13 @@ def _add_flight_options(parser: argparse.ArgumentParser) -> None:
     )
     add_plant_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed (realistic sensors)")
+    parser.add_argument(
+        "--param",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a control-law parameter of params.toml (repeatable), e.g. SMC_VARIANT=super-twisting or "
+        "ADRC_W_O=30; an enumerated one takes its name or number. The law itself is --law",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", metavar="PATH.png", help="write a figure of command vs response")
 
@@ -234,22 +242,45 @@ def _output_path(check, path: str | None) -> Path | None:
 
 
 def _fly(scenario, law: str, args: argparse.Namespace):
-    from ndido_sim.run import metrics, run_scenario
+    from ndido_sim.run import metrics, other_sensors, run_scenario
 
     choice = plant_choice(args)
+    options = {
+        "aero_moment_delta": args.aero_moment_scale,
+        "mass_inertia_delta": args.mass_scale,
+        "seed": args.seed,
+        "parameters": _parameters(args),  # refused before anything flies
+        **choice.options(),
+    }
     print(
         f"flying {scenario.name} under {law} on {choice.describe()} (the first run compiles, ~20 s)...", file=sys.stderr
     )
-    result = run_scenario(
-        scenario,
-        law,
-        aero_moment_delta=args.aero_moment_scale,
-        mass_inertia_delta=args.mass_scale,
-        sensors=args.sensors,
-        seed=args.seed,
-        **choice.options(),
-    )
-    return result, run_report(result, metrics(result), choice)
+    result = run_scenario(scenario, law, sensors=args.sensors, **options)
+    twin = run_scenario(scenario, law, sensors=other_sensors(result), **options)  # for noise_sensitivity
+    return result, run_report(result, metrics(result, twin), choice)
+
+
+def _parameters(args: argparse.Namespace) -> ParameterSet:
+    """The control-law parameters with the --param NAME=VALUE overrides (ParameterError: exit 2)."""
+    params = ParameterSet()
+    for item in args.param or ():
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise UsageError(f"--param takes NAME=VALUE, got '{item}'")
+        spec = params.spec(name.strip())
+        if spec.name in ("CTRL_LAW", "ALLOC_MASK"):
+            raise UsageError(f"--param {spec.name}: set by --law and by the scenario's surfaces, not here")
+        text = value.strip()
+        params.set(spec.name, spec.values.index(text) if text in spec.values else _number(spec.values, name, text))
+    return params
+
+
+def _number(values: tuple[str, ...], name: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        allowed = f"one of: {', '.join(values)}" if values else "a number"
+        raise UsageError(f"--param {name}: '{text}' is not {allowed}") from None
 
 
 def _check_law(law: str) -> str:
@@ -287,7 +318,7 @@ def change_against_ndi(reports: dict[str, dict]) -> dict[str, float]:
 
 def format_compare(document: dict) -> str:
     laws = list(document["runs"])
-    keys = [k for k in document["runs"][laws[0]]["metrics"] if not k.startswith("saturation_")]
+    keys = [k for k in document["runs"][laws[0]]["metrics"] if not k.startswith(tuple(PER_SURFACE))]
     header = f"{'metric':<28s}" + "".join(f"{law:>12s}" for law in laws)
     change = document["ndi_do_vs_ndi"]
     if change:

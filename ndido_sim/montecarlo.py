@@ -69,7 +69,7 @@ from tqdm import tqdm
 
 from autopilot.law.controller import CONTROL_PERIOD_S
 from autopilot.law.parameters import LAW_NAMES
-from autopilot.scenario import CHANNELS, Scenario, load_scenario
+from autopilot.scenario import Scenario, load_scenario
 from ndido_sim.errors import EXIT_BAD_INPUT, UsageError
 from ndido_sim.plant_options import TRUTH_PLANT, PlantChoice, add_plant_arguments, plant_choice
 from ndido_sim.run import metrics, prepare_flight
@@ -189,20 +189,6 @@ def tunnel_intensity_range(scenario: Scenario) -> tuple[float, float]:
         return 0.0, 0.0
     truth = load_vehicle(scenario.vehicle).truth
     return truth.figure_range("tunnel_unsteadiness", "turbulence_intensity") or (0.0, 0.0)
-
-
-def primary_metric(scenario: Scenario) -> str:
-    """The RMSE that ranks runs: the angular channel the scenario commands hardest (largest |value|).
-
-    Cobra: rmse_q_deg_s; the alpha pulses: rmse_alpha_deg; Split-S: rmse_p_deg_s;
-    the climbing turn: rmse_chi_deg. Speed is left out (its commands are absolute, not excursions).
-    """
-    angular = [name for name, degrees in CHANNELS[scenario.mode] if degrees]
-    commanded = {
-        name: max((abs(v) for s in scenario.segments if isinstance(v := s.values.get(name), int | float)), default=-1.0)
-        for name in angular
-    }
-    return "rmse_" + max(angular, key=lambda name: commanded[name])  # max() keeps the first of equals
 
 
 # --- one run (what a worker executes) ------------------------------------------------------------------------
@@ -517,7 +503,7 @@ def run_campaign(
     as ``make_executor`` does (see ``_single_threaded_blas_for_workers``).
     """
     flown_scenario = _validate(scenario, law, runs, seed)
-    primary = primary_metric(flown_scenario)
+    primary = flown_scenario.primary_metric
     turbulence_max = turbulence_limit_m_s(flown_scenario)
     tunnel_range = tunnel_intensity_range(flown_scenario)
     done: dict[int, dict[str, Any]] = {}

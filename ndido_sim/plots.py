@@ -489,6 +489,9 @@ def _default_title(result: RunResult) -> str:
     return f"{sc.name} — {sc.mode} mode, {where}, surfaces: {sc.surfaces}\n{sc.description}"
 
 
+LEGEND_COLUMNS = 5
+
+
 def _figure_legend(fig: Figure, results: Sequence[RunResult], colours: list[str]) -> None:
     from matplotlib.lines import Line2D
 
@@ -502,7 +505,9 @@ def _figure_legend(fig: Figure, results: Sequence[RunResult], colours: list[str]
         for side, style in SIDE_STYLES.items()
     ]
     handles.append(Line2D([], [], color=LIMIT_COLOUR, lw=0.8, label="deflection limit"))
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=9, frameon=False)
+    # At most LEGEND_COLUMNS entries a row: seven laws' labels would run off a single one.
+    ncols = min(len(handles), LEGEND_COLUMNS)
+    fig.legend(handles=handles, loc="outside lower center", ncols=ncols, fontsize=9, frameon=False)
 
 
 def _style_axes(ax: Axes, duration: float) -> None:

@@ -60,6 +60,7 @@ class Settings:
     mass_step: float
     monte_carlo_runs: int
     attribution_runs: int
+    law_monte_carlo_runs: int  # per law and plant in the seven-law study
     seed: int = 2026
 
     extended_step: float = 0.1
@@ -75,11 +76,18 @@ class Settings:
                 mass_step=0.4,
                 monte_carlo_runs=4,
                 attribution_runs=2,
+                law_monte_carlo_runs=2,
                 extended_step=0.5,
                 extended_stop=1.0,
             )
         return cls(
-            quick=False, aero_step=0.01, aero_stop=0.6, mass_step=0.1, monte_carlo_runs=500, attribution_runs=100
+            quick=False,
+            aero_step=0.01,
+            aero_stop=0.6,
+            mass_step=0.1,
+            monte_carlo_runs=500,
+            attribution_runs=100,
+            law_monte_carlo_runs=200,
         )
 
 
@@ -607,6 +615,23 @@ check (the max-beta column).
     return summaries
 
 
+# --- Beyond the paper: seven laws ------------------------------------------------------------------------------
+
+
+def seven_laws_section(report: Report, out: Path, settings: Settings, executor: Executor | None) -> None:
+    from ndido_sim import law_study
+
+    def work(pool: Executor) -> None:
+        plan = law_study.StudyPlan(
+            settings.extended_stop, settings.extended_step, settings.law_monte_carlo_runs, settings.seed
+        )
+        title, body, figures = law_study.write_section(out, plan, pool)
+        report.figures["seven_laws"] = figures
+        report.add(title, body)
+
+    _with_executor(executor, work)
+
+
 # --- the whole report -----------------------------------------------------------------------------------------
 
 
@@ -665,12 +690,13 @@ def reproduce(out: Path, quick: bool = False, executor: Executor | None = None) 
         ("aero-moment sweeps", lambda: aero_moment_section(report, settings)),
         ("Table 3 sweeps", lambda: table_3_section(report, settings)),
         ("attribution", lambda: attribution_section(report, settings, executor)),
+        ("seven laws", lambda: seven_laws_section(report, out, settings, executor)),
     )
     for i, (name, step) in enumerate(steps, 1):
         print(f"[{i}/{len(steps)}] {name}...", file=sys.stderr)
         step()
     monte_carlo = report.sections.pop(3)  # flown early for the tunnel section's rates, printed last
-    report.sections.append(monte_carlo)
+    report.sections.insert(len(report.sections) - 1, monte_carlo)  # the seven laws close the report
     (out / "README.md").write_text(header(settings) + "\n" + "\n".join(report.sections))
     return report
 

@@ -268,8 +268,7 @@ def run_scenario(scenario: Scenario, law: str = "ndi-do", **options) -> RunResul
     return prepare_flight(scenario, law, **options).fly()
 
 
-def metrics(result: RunResult) -> dict[str, float]:
-    """Tracking metrics in deg, deg/s (or m/s), as `ndido-sim run --json` reports them."""
+def _tracking(result: RunResult, perfect_sensor_metrics: dict[str, float] | None = None) -> dict[str, float]:
     return tracking_metrics(
         result.scenario.mode,
         result.truth,
@@ -277,4 +276,28 @@ def metrics(result: RunResult) -> dict[str, float]:
         result.commands[:, :6],
         result.surface_limits,
         result.trim.vehicle.surface_names,
+        result.scenario.primary_metric,
+        perfect_sensor_metrics,
     )
+
+
+def other_sensors(result: RunResult) -> str:
+    """The sensor model of a flight's noise twin: realistic for a perfect-sensor flight, else perfect."""
+    return "realistic" if result.sensors_model == "perfect" else "perfect"
+
+
+def metrics(result: RunResult, twin: RunResult | None = None) -> dict[str, float]:
+    """Tracking metrics in deg, deg/s (or m/s), as `ndido-sim run --json` reports them.
+
+    twin: the same flight (scenario, law, plant, seed) with the other sensor model (other_sensors), for
+    noise_sensitivity: the realistic flight's primary RMSE over the perfect one's, whichever was asked for;
+    NaN if either diverged.
+    """
+    if twin is None or result.diverged or twin.diverged:  # a diverged flight's RMSE is of a part of it
+        return _tracking(result)
+    realistic, perfect = (twin, result) if result.sensors_model == "perfect" else (result, twin)
+    perfect_metrics = _tracking(perfect)
+    realistic_metrics = _tracking(realistic, perfect_metrics)
+    if realistic is result:
+        return realistic_metrics
+    return {**perfect_metrics, "noise_sensitivity": realistic_metrics["noise_sensitivity"]}

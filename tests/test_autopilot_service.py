@@ -889,6 +889,25 @@ def test_set_law_over_command_int_updates_the_parameter_and_the_observer(sitl: S
     assert obs is not None
 
 
+def test_every_law_is_flown_when_set_over_mavlink(sitl: Sitl) -> None:
+    """Each CTRL_LAW value, set by MAV_CMD_NDIDO_SET_LAW, is the law the observer message reports, and the
+    vehicle keeps flying finite commands under it (adrc's d_hat is its total-disturbance torque)."""
+    from autopilot.law.parameters import LAW_NAMES
+
+    gcs = sitl.gcs
+    for code, name in enumerate(LAW_NAMES):
+        gcs.drain()
+        gcs.command(mavlink.MAV_CMD_NDIDO_SET_LAW, float(code))
+        ack = gcs.ack(mavlink.MAV_CMD_NDIDO_SET_LAW)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, name
+        obs = gcs.wait_for(lambda m, c=code: m.get_type() == "NDIDO_OBSERVER" and m.law == c, 3.0)
+        assert obs is not None and all(math.isfinite(v) for v in obs.d_hat), name
+        state = gcs.wait_for(lambda m: m.get_type() == "NDIDO_FLIGHT_STATE", 3.0)
+        assert state is not None and all(math.isfinite(v) for v in state.surfaces), name
+    restored = _param_set(gcs, "CTRL_LAW", mavlink.NDIDO_LAW_NDI_DO)
+    assert restored is not None and restored.param_value == mavlink.NDIDO_LAW_NDI_DO
+
+
 def test_reset_command_resets_the_plant_and_holds(sitl: Sitl) -> None:
     gcs = sitl.gcs
     gcs.drain()

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 from autopilot.law.controller import SP_THRUST, TL_D_HAT
-from autopilot.law.parameters import ParameterSet
+from autopilot.law.parameters import LAW_NAMES, ParameterSet
 from autopilot.scenario import MAX_SEGMENTS, ScenarioError, load_scenario, parse_scenario, shipped_scenarios
 from ndido_sim.run import SETTLING_WINDOW_S, T_ALPHA, T_Q, T_TIME, RunResult, metrics, run_scenario
 from sitl_plant.perturbations import disturbance_torque, environment_schedule
 
-LAWS = ("ndi", "ndi-do", "indi")
+LAWS = LAW_NAMES
 PERIOD_S = 0.01
 
 
@@ -55,7 +55,8 @@ def test_ndi_do_flies_every_shipped_scenario(name):
 @pytest.mark.parametrize("law", LAWS)
 @pytest.mark.parametrize("name", shipped_scenarios())
 def test_every_law_flies_every_scenario_to_finite_metrics(name, law):
-    """ndi and indi may diverge (it is reported, not a failure); the run and its metrics must be sane."""
+    """A law may diverge (it is reported, not a failure); the run and its metrics must be sane. Without a
+    perfect-sensor twin there is no noise sensitivity."""
     result = shipped_run(name, law)
     expected = round(result.scenario.duration_s / PERIOD_S)
     if result.diverged:
@@ -66,8 +67,8 @@ def test_every_law_flies_every_scenario_to_finite_metrics(name, law):
     m = metrics(result)
     reached_window = result.truth[-1, T_TIME] >= SETTLING_WINDOW_S[0]
     for key, value in m.items():
-        if key == "settling_rmse_alpha_deg" and not reached_window:
-            assert math.isnan(value), "a run that ended before the settling window has no settling RMSE"
+        if (key == "settling_rmse_alpha_deg" and not reached_window) or key == "noise_sensitivity":
+            assert math.isnan(value), f"{key}: NaN expected"
         else:
             assert math.isfinite(value), f"{name}/{law}: {key} = {value}"
     for key in (k for k in m if k.startswith("saturation_")):

@@ -210,7 +210,8 @@ def test_cobra_maneuver_metrics_tlog_and_recording(gcs: GcsRunner, tmp_path: Pat
     record = FlightRecord(load_scenario("cobra"), running[0].upload_id)
     for m in msgs:
         record.take(m)
-    assert record.metrics() == pytest.approx({k: v for k, v in report["metrics"].items()}, rel=1e-12, nan_ok=True)
+    as_sent = {k: math.nan if v is None else v for k, v in report["metrics"].items()}  # JSON null: NaN
+    assert record.metrics() == pytest.approx(as_sent, rel=1e-12, nan_ok=True)
     rows, _, _ = record.rows()
     received = np.isfinite(rows[:, T_ALPHA])
     assert np.nanmax(np.abs(rows[received, T_ALPHA] - sim.truth[received, T_ALPHA])) < 1e-5
@@ -225,6 +226,9 @@ def test_cobra_maneuver_metrics_tlog_and_recording(gcs: GcsRunner, tmp_path: Pat
         assert report["metrics"][key] == pytest.approx(same_rows[key], rel=1e-4, abs=1e-4), key
         if coverage > 0.95:
             assert report["metrics"][key] == pytest.approx(expected[key], rel=0.02, abs=0.05), key
+    # The command figures too (the lost rows interpolated alike on both sides).
+    activity = "control_activity_deg_s"
+    assert report["metrics"][activity] == pytest.approx(same_rows[activity], rel=1e-4), activity
 
     # The tlog: both directions, readable by pymavlink's mavlogdump with our dialect.
     kinds = Counter(m.get_type() for m in msgs)

@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 from test_sitl_end_to_end import Launcher
 
+from autopilot.law.parameters import TABLE
 from mavlink_bridge.link import free_udp_port
 
 pytestmark = pytest.mark.skipif(
@@ -29,7 +30,7 @@ pytestmark = pytest.mark.skipif(
     reason="MAVProxy is not installed (pip install --no-deps mavproxy pyserial)",
 )
 
-N_PARAMETERS = 21
+N_PARAMETERS = len(TABLE)  # params.toml: every parameter, served
 MAVPROXY_TIMEOUT_S = 60.0
 
 

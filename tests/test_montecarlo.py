@@ -125,7 +125,7 @@ def test_primary_metric_is_the_hardest_commanded_angle():
     from autopilot.scenario import load_scenario
 
     expected = {"cobra": "rmse_q_deg_s", "rig-aoa-pulse": "rmse_alpha_deg", "split-s": "rmse_p_deg_s"}
-    assert {name: mc.primary_metric(load_scenario(name)) for name in expected} == expected
+    assert {name: load_scenario(name).primary_metric for name in expected} == expected
 
 
 def test_wilson_interval():

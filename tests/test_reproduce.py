@@ -17,6 +17,7 @@ SECTIONS = (
     "## Table 3: mass and inertia",
     "## What each truth effect does (attribution)",
     "## Monte Carlo on the truth plant (beyond the paper)",
+    "## Beyond the paper: seven laws",
 )
 
 
@@ -59,3 +60,25 @@ def test_report_figures_are_structured(quick_report):
     attribution = report.figures["attribution"]
     assert {"design (none)", "truth (all)", "vanes", "actuators"} <= set(attribution)
     assert "cobra" not in attribution["actuators"]  # the full-scale vehicle has no servo effect of its own
+
+
+def test_report_sets_the_seven_laws_beside_section_6(quick_report):
+    """Every law on every study scenario and plant, the Cobra figure of all of them, and each Section 6
+    sentence quoted with a verdict per plant."""
+    from autopilot.law.parameters import LAW_NAMES
+    from ndido_sim.law_study import CLAIMS, STUDY_SCENARIOS, VARIANTS
+
+    out, report = quick_report
+    text = (out / "README.md").read_text()
+    study = report.figures["seven_laws"]
+    for plant in ("design", "truth"):
+        assert set(study["flights"][plant]) == set(STUDY_SCENARIOS)
+        for rows in study["flights"][plant].values():
+            assert list(rows) == [v.label for v in VARIANTS]
+            assert all(r["rmse"] > 0.0 for r in rows.values())
+        assert set(study["margins"][plant]) == set(LAW_NAMES) == set(study["monte_carlo"][plant])
+        assert (out / f"laws-cobra-{plant}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for claim in CLAIMS:
+        assert f'"{claim.quote}"' in text
+        assert set(study["claims"][claim.quote]) == {"design", "truth"}
+    assert all(d["frozen"] for d in study["tuning"])  # the gains flown are the tuning procedure's picks

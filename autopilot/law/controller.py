@@ -1,4 +1,4 @@
-"""The NDI / NDI-DO / INDI controller: one step at the 100 Hz control period, over explicit state.
+"""The controller of every law (CTRL_LAW): one step at the 100 Hz control period, over explicit state.
 
 ``controller_step`` is a pure step function in the manner of Drake's systems:
 it reads the sensors, the setpoint, its own state vector and the parameter
@@ -8,7 +8,10 @@ autopilot calls it once per HIL_SENSOR, so both fly the very same code.
 
 Loops (Sections 3.1-3.2): outer (V, gamma, chi) -> middle (alpha, beta, mu) ->
 inner (p, q, r) -> allocation; the NDO feeds d_hat to the inner loop. Which
-loops run depends on the command mode; which law, on CTRL_LAW.
+loops run depends on the command mode; which law, on CTRL_LAW. The laws beyond
+the paper (adrc, smc, ibks, indi-sync: docs/control-laws.md) differ only in the
+inner loop's moment demand, the point it is allocated about and, for ibks, the
+middle loop's integral; they share the loops, the allocation and the state vector.
 """
 
 from __future__ import annotations
@@ -18,15 +21,19 @@ import math
 import numba
 import numpy as np
 
+from autopilot.law import extended_state_observer as eso
+from autopilot.law import incremental, sliding_mode
 from autopilot.law import parameters as prm
 from autopilot.law.allocate_surfaces import allocate_surfaces, axis_authority
-from autopilot.law.disturbance_observer import disturbance_estimate, inertia_times, observer_update
+from autopilot.law.disturbance_observer import disturbance_estimate, inertia_solve, inertia_times, observer_update
 from autopilot.law.inner_loop import differentiating_filter, model_moment_term, moment_demand, rate_reference
 from autopilot.law.middle_loop import (
     angle_rate_reference,
     compensator_update,
     invert_on_reachable_axes,
+    kinematics_transpose_times,
     wind_axis_drift,
+    wrap,
 )
 from autopilot.law.onboard_model import aero_forces_and_moments, control_effectiveness, flight_path_angles
 from autopilot.law.outer_loop import outer_loop
@@ -65,7 +72,15 @@ CS_W_FILT = 15  # 3: INDI rate-gyro lag state (rad/s)
 CS_ALPHA_C = 18  # previous alpha command, Newton's warm start (rad)
 CS_THRUST = 19  # last thrust command (N)
 CS_SATURATED = 20  # 1.0 when the previous allocation saturated a surface
-N_CSTATE = 21
+CS_ENGAGED = 21  # 0.0 until the first step after initial_state, which starts the ADRC observer
+CS_ESO_RATE = 22  # 3: adrc's ESO z1, the estimated body rates (rad/s)
+CS_ESO_TOTAL = 25  # 3: adrc's ESO z2, the total disturbance (rad/s^2)
+CS_TWIST = 28  # 3: smc super-twisting integral v (rad/s^2)
+CS_SYNC_GYRO = 31  # 6: indi-sync/ibks filter on the gyro: value (rad/s) then rate (rad/s^2)
+CS_SERVO = 37  # 6: onboard servo-model estimate of the surface positions (rad)
+CS_SYNC_SERVO = 43  # 12: the same filter on that estimate: value (rad) then rate (rad/s)
+CS_SYNC_OMEGA_C = 55  # 6: ibks's command filter on w_c: value (rad/s) then rate (rad/s^2)
+N_CSTATE = 61
 
 # Telemetry vector.
 TL_OMEGA_C = 0  # 3: commanded body rates (rad/s)
@@ -78,8 +93,8 @@ TL_THRUST_C = 16
 N_TELEMETRY = 17
 
 # Workspace rows (each 6 wide).
-_W_COEFFS, _W_FORCES, _W_SCRATCH, _W_G, _W_BOX, _W_VEC, _W_DERIV, _W_AUTH = 0, 1, 2, 4, 7, 9, 18, 24
-N_WORK_ROWS = 25
+_W_COEFFS, _W_FORCES, _W_SCRATCH, _W_G, _W_BOX, _W_VEC, _W_DERIV, _W_AUTH, _W_LAW = 0, 1, 2, 4, 7, 9, 18, 24, 25
+N_WORK_ROWS = 28
 
 
 def make_workspace() -> np.ndarray:
@@ -104,6 +119,12 @@ def initial_state(surfaces, thrust, sensors, params, P, cstate):
     cstate[CS_W_FILT : CS_W_FILT + 3] = sensors[S_GYRO : S_GYRO + 3]
     cstate[CS_ALPHA_C] = alpha
     cstate[CS_THRUST] = thrust
+    # The synchronised filters and the servo estimate at rest at the present rates and surfaces.
+    cstate[CS_SYNC_GYRO : CS_SYNC_GYRO + 3] = sensors[S_GYRO : S_GYRO + 3]
+    cstate[CS_SERVO : CS_SERVO + 6] = surfaces
+    cstate[CS_SYNC_SERVO : CS_SYNC_SERVO + 6] = surfaces
+    cstate[CS_SYNC_OMEGA_C : CS_SYNC_OMEGA_C + 3] = sensors[S_GYRO : S_GYRO + 3]
+    # CS_ENGAGED = 0: the ESO's start needs the model's moment, which the first step computes.
 
 
 def enter_mode(mode: int, cstate: np.ndarray) -> None:
@@ -117,6 +138,111 @@ def enter_mode(mode: int, cstate: np.ndarray) -> None:
         cstate[CS_XI : CS_XI + 3] = 0.0
     if mode == MODE_TRAJECTORY:
         cstate[CS_ALPHA_C] = cstate[CS_X_PREV]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def middle_loop_gain(law, params):
+    """The compensator gain K of Eq. 25: Table 2's for ndi-do, NDI's for the other laws, none for ibks
+    (backstepping as Acquatella et al. state it has no integral; its robustness is the increment's)."""
+    if law == prm.LAW_NDI_DO:
+        return params[prm.MID_K_NDIDO]
+    if law == prm.LAW_IBKS:
+        return 0.0
+    return params[prm.MID_K_NDI]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _sliding_mode_term(omega_c, omega, moment_aero, bandwidths, params, P, cstate, scratch, out):
+    """smc's switching acceleration nu on s = w_c - w (sliding_mode), into out[3]; scratch 6 wide."""
+    s, gain = scratch[:3], scratch[3:6]
+    for k in range(3):
+        s[k] = omega_c[k] - omega[k]
+    out[0], out[1], out[2] = P[vp.P_IXX], P[vp.P_IYY], P[vp.P_IZZ]
+    sliding_mode.switching_gain(params[prm.SMC_D_FRAC], moment_aero, out, params[prm.SMC_ETA], gain)
+    if int(params[prm.SMC_VARIANT]) == prm.SMC_SUPER_TWISTING:
+        integrate = cstate[CS_SATURATED] < 0.5  # held while a surface saturates, as the compensator is
+        twist = cstate[CS_TWIST : CS_TWIST + 3]
+        sliding_mode.super_twisting_term(s, gain, bandwidths, twist, integrate, CONTROL_PERIOD_S, out)
+    else:
+        sliding_mode.boundary_layer_term(s, gain, params[prm.SMC_PHI], out)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _moment_of(g_matrix, u, out):
+    """G u (N m), into out[3]."""
+    for k in range(3):
+        m = 0.0
+        for j in range(6):
+            m += g_matrix[k, j] * u[j]
+        out[k] = m
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _adrc_demand(omega_c, omega, f_term, g_matrix, u_star, params, P, cstate, rate_demand, d_hat):
+    """adrc (extended_state_observer): the rate demand kp (w_c - z1) into rate_demand, the total
+    disturbance I z2 into d_hat, and G u* into f_term, so that the demand I rate_demand - f_term - d_hat
+    is I b - G u*: the increment about u* that makes the surfaces' moment G u = I b."""
+    ixx, iyy, izz, ixz = P[vp.P_IXX], P[vp.P_IYY], P[vp.P_IZZ], P[vp.P_IXZ]
+    z1, z2 = cstate[CS_ESO_RATE : CS_ESO_RATE + 3], cstate[CS_ESO_TOTAL : CS_ESO_TOTAL + 3]
+    _moment_of(g_matrix, u_star, rate_demand)  # G u* (scratch use of rate_demand)
+    if cstate[CS_ENGAGED] < 0.5:
+        # A bumpless start: z2 = I^-1 (F - G u*), the design model's value of f at engagement; from then on
+        # the observer is model-free.
+        z1[:] = omega
+        z2[0], z2[1], z2[2] = inertia_solve(
+            ixx, iyy, izz, ixz, f_term[0] - rate_demand[0], f_term[1] - rate_demand[1], f_term[2] - rate_demand[2]
+        )
+    f_term[:] = rate_demand
+    l1, l2 = eso.observer_gains(params[prm.ADRC_W_O], CONTROL_PERIOD_S)
+    eso.observer_correct(z1, z2, omega, l1, l2)
+    d_hat[0], d_hat[1], d_hat[2] = inertia_times(ixx, iyy, izz, ixz, z2[0], z2[1], z2[2])
+    kp = params[prm.ADRC_W_C]
+    for k in range(3):
+        rate_demand[k] = kp * (omega_c[k] - z1[k])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _adrc_predict(g_matrix, command, P, cstate, scratch):
+    """The ESO's time update with b = I^-1 G u of the command just allocated."""
+    _moment_of(g_matrix, command[:6], scratch)
+    b = inertia_solve(P[vp.P_IXX], P[vp.P_IYY], P[vp.P_IZZ], P[vp.P_IXZ], scratch[0], scratch[1], scratch[2])
+    scratch[0], scratch[1], scratch[2] = b
+    z1, z2 = cstate[CS_ESO_RATE : CS_ESO_RATE + 3], cstate[CS_ESO_TOTAL : CS_ESO_TOTAL + 3]
+    eso.observer_predict(z1, z2, scratch, CONTROL_PERIOD_S)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _synchronised_measurements(omega, u_star, params, P, cstate, phi):
+    """indi-sync and ibks (incremental): advance the servo estimate by the period just flown, and pass it and
+    the gyro through one second-order filter. Returns u_0, the filtered estimate (the allocation's base);
+    w_dot_0 is the gyro filter's rate state."""
+    dt = CONTROL_PERIOD_S
+    incremental.filter_coefficients(params[prm.SYNC_FILT_WN], params[prm.SYNC_FILT_ZETA], dt, phi)
+    servo = cstate[CS_SERVO : CS_SERVO + 6]
+    limits, rates = P[vp.P_SURF_LIMIT : vp.P_SURF_LIMIT + 6], P[vp.P_SURF_RATE : vp.P_SURF_RATE + 6]
+    incremental.servo_estimate(servo, u_star, limits, P[vp.P_SURF_TAU : vp.P_SURF_TAU + 6], rates, dt)
+    g = CS_SYNC_GYRO
+    incremental.filter_update(cstate[g : g + 3], cstate[g + 3 : g + 6], omega, phi)
+    f = CS_SYNC_SERVO
+    incremental.filter_update(cstate[f : f + 6], cstate[f + 6 : f + 12], servo, phi)
+    return cstate[f : f + 6]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _backstepping_terms(mode, omega_c, x_c, alpha, beta, mu, cstate, phi, scratch, rate_demand):
+    """ibks: add the virtual control's derivative (w_c through the same filter, a command filter) and the
+    coupling term g^T (x_c - x) (middle_loop.kinematics_transpose_times) to w_dot_c; scratch 6 wide."""
+    c = CS_SYNC_OMEGA_C
+    incremental.filter_update(cstate[c : c + 3], cstate[c + 3 : c + 6], omega_c, phi)
+    for k in range(3):
+        rate_demand[k] += cstate[c + 3 + k]
+    if mode == MODE_RATES:
+        return
+    error, coupling = scratch[:3], scratch[3:6]
+    error[0], error[1], error[2] = x_c[0] - alpha, x_c[1] - beta, wrap(x_c[2] - mu)
+    kinematics_transpose_times(alpha, beta, error, coupling)
+    for k in range(3):
+        rate_demand[k] += coupling[k]
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -191,7 +317,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
         angle_rate_reference(
             x_c, vec_b, params[prm.MID_OMEGA_A : prm.MID_OMEGA_M + 1], params[prm.MID_MUDOT_MAX], x_dot_c
         )
-        gain = params[prm.MID_K_NDIDO] if law == prm.LAW_NDI_DO else params[prm.MID_K_NDI]
+        gain = middle_loop_gain(law, params)
         # Conditional integration: while the surfaces saturate, the inner loop cannot follow and the
         # compensator would only wind up (docs/control-laws.md, "Anti-windup of the compensator").
         if cstate[CS_SATURATED] < 0.5:
@@ -215,21 +341,37 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     cstate[CS_X_PREV + 1] = beta
     cstate[CS_X_PREV + 2] = mu
 
-    # Inner loop (Eqs. 14-20), with the NDO (Eq. 34) or INDI's measured acceleration (Section 6).
+    # Inner loop (Eqs. 14-20): w_dot_c = Omega (w_c - w), then each law's moment demand and the point the
+    # allocation takes its increment from: u* for the model-based laws, the filtered servo estimate for the
+    # synchronised incremental ones.
     ixx, iyy, izz, ixz = P[vp.P_IXX], P[vp.P_IYY], P[vp.P_IZZ], P[vp.P_IXZ]
     i_omega[0], i_omega[1], i_omega[2] = inertia_times(ixx, iyy, izz, ixz, p, q, r)
-    rate_reference(omega_c, omega, params[prm.NDI_OMEGA_P : prm.NDI_OMEGA_R + 1], vec_a)
-    vec_b[0], vec_b[1], vec_b[2] = inertia_times(ixx, iyy, izz, ixz, vec_a[0], vec_a[1], vec_a[2])  # I w_dot_c
+    bandwidths = params[prm.NDI_OMEGA_P : prm.NDI_OMEGA_R + 1]
+    rate_reference(omega_c, omega, bandwidths, vec_a)
+    base = u_star
+    d_hat[:] = 0.0
+    law_vec = work[_W_LAW, :3]
+    model_moment_term(forces[3:6], i_omega, p, q, r, f_term)  # F = M_a(x, u*) - w x I w
     if law == prm.LAW_INDI:
-        differentiating_filter(cstate[CS_W_FILT : CS_W_FILT + 3], omega, params[prm.INDI_TAU], dt, vec_a)
-        f_term[0], f_term[1], f_term[2] = inertia_times(ixx, iyy, izz, ixz, vec_a[0], vec_a[1], vec_a[2])
-    else:
-        model_moment_term(forces[3:6], i_omega, p, q, r, f_term)
-    gains = params[prm.NDO_L_P : prm.NDO_L_R + 1]
-    if law == prm.LAW_NDI_DO:
-        disturbance_estimate(cstate[CS_Z : CS_Z + 3], gains, i_omega, d_hat)
-    else:
-        d_hat[:] = 0.0
+        # Section 6: F is I w_dot_meas, the gyro through s / (tau s + 1).
+        differentiating_filter(cstate[CS_W_FILT : CS_W_FILT + 3], omega, params[prm.INDI_TAU], dt, law_vec)
+        f_term[0], f_term[1], f_term[2] = inertia_times(ixx, iyy, izz, ixz, law_vec[0], law_vec[1], law_vec[2])
+    elif law == prm.LAW_NDI_DO:
+        disturbance_estimate(cstate[CS_Z : CS_Z + 3], params[prm.NDO_L_P : prm.NDO_L_R + 1], i_omega, d_hat)
+    elif law == prm.LAW_SMC:
+        _sliding_mode_term(omega_c, omega, forces[3:6], bandwidths, params, P, cstate, work[_W_LAW + 2], law_vec)
+        for k in range(3):
+            vec_a[k] += law_vec[k]
+    elif law == prm.LAW_ADRC:
+        _adrc_demand(omega_c, omega, f_term, g_matrix, u_star, params, P, cstate, vec_a, d_hat)
+    elif law == prm.LAW_INDI_SYNC or law == prm.LAW_IBKS:
+        base = _synchronised_measurements(omega, u_star, params, P, cstate, work[_W_LAW + 1, :4])
+        if law == prm.LAW_IBKS:
+            phi = work[_W_LAW + 1, :4]
+            _backstepping_terms(mode, omega_c, x_c, alpha, beta, mu, cstate, phi, work[_W_LAW + 2], vec_a)
+        rate = cstate[CS_SYNC_GYRO + 3 : CS_SYNC_GYRO + 6]  # w_dot_0, synchronised with the base
+        f_term[0], f_term[1], f_term[2] = inertia_times(ixx, iyy, izz, ixz, rate[0], rate[1], rate[2])
+    vec_b[0], vec_b[1], vec_b[2] = inertia_times(ixx, iyy, izz, ixz, vec_a[0], vec_a[1], vec_a[2])  # I w_dot_c
     moment_demand(vec_b, f_term, d_hat, vec_a)
     lower, upper = work[_W_BOX], work[_W_BOX + 1]
     for j in range(6):
@@ -239,7 +381,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     saturated = allocate_surfaces(
         g_matrix,
         vec_a,
-        u_star,
+        base,
         limits,
         lower,
         upper,
@@ -249,7 +391,11 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     )
     if law == prm.LAW_NDI_DO:
         # Eq. 42: the observer sees the saturated increment (anti-windup).
+        gains = params[prm.NDO_L_P : prm.NDO_L_R + 1]
         observer_update(cstate[CS_Z : CS_Z + 3], gains, i_omega, f_term, g_matrix, command[:6], u_star, dt)
+    elif law == prm.LAW_ADRC:
+        _adrc_predict(g_matrix, command, P, cstate, law_vec)
+    cstate[CS_ENGAGED] = 1.0
     cstate[CS_U_STAR : CS_U_STAR + 6] = command[:6]
     command[6] = min(max(thrust_c, P[vp.P_THRUST_MIN]), P[vp.P_THRUST_MAX])
     cstate[CS_THRUST] = command[6]

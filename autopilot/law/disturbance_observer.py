@@ -27,6 +27,13 @@ def inertia_times(P_ixx, P_iyy, P_izz, P_ixz, p, q, r):
     return P_ixx * p - P_ixz * r, P_iyy * q, P_izz * r - P_ixz * p
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def inertia_solve(P_ixx, P_iyy, P_izz, P_ixz, mx, my, mz):
+    """I^-1 m: the angular acceleration of a moment (the x-z block by its closed-form inverse)."""
+    det = P_ixx * P_izz - P_ixz * P_ixz
+    return (P_izz * mx + P_ixz * mz) / det, my / P_iyy, (P_ixz * mx + P_ixx * mz) / det
+
+
 @numba.njit(cache=True, error_model="numpy")
 def disturbance_estimate(z, gains, i_omega, out):
     """d_hat = z + L I w (N m), into out[3]."""

@@ -145,3 +145,17 @@ def compensator_update(integral, x_prev, x, x_dot_c, gain, dt):
     integral[1] += gain * (x_dot_c[1] * dt - (x[1] - x_prev[1]))
     d_mu = wrap(x[2] - x_prev[2])
     integral[2] += gain * (x_dot_c[2] * dt - (d_mu if abs(d_mu) < MU_FLIP_RAD else 0.0))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def kinematics_transpose_times(alpha, beta, vector, out):
+    """g^T vector (body axes), into out[3]: g's columns p, q, r dotted with an alpha, beta, mu vector.
+
+    Backstepping's coupling term (ibks): with z1 = x - x_c, the inner loop's -g^T z1 cancels the
+    cross term z1^T g z2 in the derivative of V = (z1^T z1 + z2^T z2) / 2."""
+    sa, ca = math.sin(alpha), math.cos(alpha)
+    cb = max(math.cos(beta), 1e-3)
+    tb = math.sin(beta) / cb
+    out[0] = -tb * ca * vector[0] + sa * vector[1] + ca / cb * vector[2]
+    out[1] = vector[0]
+    out[2] = -tb * sa * vector[0] - ca * vector[1] + sa / cb * vector[2]

@@ -90,6 +90,14 @@ N_PARAMS = len(TABLE)
     ALLOC_MASK,
     CTRL_LAW,
     AOA_SOLVE_ITER,
+    ADRC_W_C,
+    ADRC_W_O,
+    SMC_VARIANT,
+    SMC_D_FRAC,
+    SMC_ETA,
+    SMC_PHI,
+    SYNC_FILT_WN,
+    SYNC_FILT_ZETA,
 ) = range(N_PARAMS)
 _CONSTANT_NAMES = [
     "NDI_OMEGA_P",
@@ -113,12 +121,26 @@ _CONSTANT_NAMES = [
     "ALLOC_MASK",
     "CTRL_LAW",
     "AOA_SOLVE_ITER",
+    "ADRC_W_C",
+    "ADRC_W_O",
+    "SMC_VARIANT",
+    "SMC_D_FRAC",
+    "SMC_ETA",
+    "SMC_PHI",
+    "SYNC_FILT_WN",
+    "SYNC_FILT_ZETA",
 ]
 if tuple(_CONSTANT_NAMES) != tuple(p.name for p in TABLE):
     raise ParameterError("autopilot/params.toml and the index constants in parameters.py disagree")
 
-LAW_NAMES = TABLE[CTRL_LAW].values  # ("ndi", "ndi-do", "indi"): the one list of law names
-LAW_NDI, LAW_NDI_DO, LAW_INDI = (LAW_NAMES.index(name) for name in ("ndi", "ndi-do", "indi"))
+LAW_NAMES = TABLE[CTRL_LAW].values  # ("ndi", "ndi-do", "indi", ...): the one list of law names
+LAW_NDI, LAW_NDI_DO, LAW_INDI, LAW_ADRC, LAW_SMC, LAW_IBKS, LAW_INDI_SYNC = (
+    LAW_NAMES.index(name) for name in ("ndi", "ndi-do", "indi", "adrc", "smc", "ibks", "indi-sync")
+)
+SMC_SUPER_TWISTING = TABLE[SMC_VARIANT].values.index("super-twisting")
+# Parameters that change which law, or which form of it, flies: a change restarts the law's observer,
+# compensator and filter states (the SITL's on_param_change), as a new law does.
+LAW_STRUCTURE_PARAMS = ("CTRL_LAW", "SMC_VARIANT")
 
 
 def law_choices() -> str:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.law.parameters import ParameterSet, law_code
+from autopilot.law.parameters import LAW_STRUCTURE_PARAMS, ParameterSet, law_code
 from autopilot.scenario import DIVERGENCE_RATE_RAD_S
 from autopilot.vehicle.commander import Commander, FailsafeCause
 from autopilot.vehicle.envelope import Envelope
@@ -84,8 +84,9 @@ class Vehicle:
     def on_param_change(self, name: str, value: float) -> None:
         log.info("parameter %s = %g", name, value)
         self.flight.sync_parameters()
-        if name == "CTRL_LAW" and self.plant_data.valid:
-            # A new law starts with fresh observer and compensator states (MAV_CMD_NDIDO_SET_LAW's contract).
+        if name in LAW_STRUCTURE_PARAMS and self.plant_data.valid:
+            # A new law (or form of it) starts with fresh observer and compensator states
+            # (MAV_CMD_NDIDO_SET_LAW's contract).
             self.flight.reset_law_states(self.plant_data.sensors)
 
     def set_law(self, law: int) -> None:

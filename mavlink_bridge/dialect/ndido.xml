@@ -37,6 +37,18 @@
       <entry value="2" name="NDIDO_LAW_INDI">
         <description>Incremental NDI (the paper's Section 6 baseline).</description>
       </entry>
+      <entry value="3" name="NDIDO_LAW_ADRC">
+        <description>Linear ADRC on the rate loop: an extended state observer per axis (Gao's bandwidth parameterisation).</description>
+      </entry>
+      <entry value="4" name="NDIDO_LAW_SMC">
+        <description>Sliding-mode rate control, boundary-layer or super-twisting (SMC_VARIANT).</description>
+      </entry>
+      <entry value="5" name="NDIDO_LAW_IBKS">
+        <description>Incremental backstepping on the middle and inner loops (Acquatella et al.).</description>
+      </entry>
+      <entry value="6" name="NDIDO_LAW_INDI_SYNC">
+        <description>INDI with the gyro and the actuator estimate through one second-order filter (Sieberling et al. 2010, Smeur et al. 2016).</description>
+      </entry>
     </enum>
     <enum name="NDIDO_SETPOINT_KIND">
       <description>The controller's command mode: which loop the setpoint enters (autopilot.law.controller.MODE_NAMES, in their order; a test keeps the two equal).</description>

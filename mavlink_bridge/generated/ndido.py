@@ -390,8 +390,16 @@ NDIDO_LAW_NDI_DO = 1
 enums["NDIDO_LAW"][1] = EnumEntry("NDIDO_LAW_NDI_DO", """NDI plus the nonlinear disturbance observer (the paper's law).""")
 NDIDO_LAW_INDI = 2
 enums["NDIDO_LAW"][2] = EnumEntry("NDIDO_LAW_INDI", """Incremental NDI (the paper's Section 6 baseline).""")
-NDIDO_LAW_ENUM_END = 3
-enums["NDIDO_LAW"][3] = EnumEntry("NDIDO_LAW_ENUM_END", """""")
+NDIDO_LAW_ADRC = 3
+enums["NDIDO_LAW"][3] = EnumEntry("NDIDO_LAW_ADRC", """Linear ADRC on the rate loop: an extended state observer per axis (Gao's bandwidth parameterisation).""")
+NDIDO_LAW_SMC = 4
+enums["NDIDO_LAW"][4] = EnumEntry("NDIDO_LAW_SMC", """Sliding-mode rate control, boundary-layer or super-twisting (SMC_VARIANT).""")
+NDIDO_LAW_IBKS = 5
+enums["NDIDO_LAW"][5] = EnumEntry("NDIDO_LAW_IBKS", """Incremental backstepping on the middle and inner loops (Acquatella et al.).""")
+NDIDO_LAW_INDI_SYNC = 6
+enums["NDIDO_LAW"][6] = EnumEntry("NDIDO_LAW_INDI_SYNC", """INDI with the gyro and the actuator estimate through one second-order filter (Sieberling et al. 2010, Smeur et al. 2016).""")
+NDIDO_LAW_ENUM_END = 7
+enums["NDIDO_LAW"][7] = EnumEntry("NDIDO_LAW_ENUM_END", """""")
 
 # NDIDO_SETPOINT_KIND
 enums["NDIDO_SETPOINT_KIND"] = Enum()
