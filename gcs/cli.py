@@ -31,6 +31,7 @@ import mavlink_bridge  # noqa: F401  (MAVLINK20 before pymavlink.mavutil)
 from autopilot.scenario import ScenarioError, parse_scenario, scenario_text, shipped_scenarios
 from autopilot.tracking_metrics import format_metrics
 from gcs import parameter_client, setpoints
+from gcs.flight_status import FlightStatusTracker, status_line
 from gcs.maneuver_flight import ManeuverOutcome, fly
 from gcs.vehicle_link import CommandRefusedError, GcsError, VehicleLink, VehicleUnreachableError
 from gcs.vehicle_names import LAW_NAMES, MODE_NAMES, SYSTEM_STATE_NAMES
@@ -55,8 +56,14 @@ class UsageError(ValueError):
     """Bad input from the user: exit 2 with the message."""
 
 
+CLEAR_LINE = "\r\x1b[K"  # back to the start of the terminal line and erase it (ANSI, as tqdm does)
+STATUS_REFRESH_S = 1.0 / 3.0  # the live line's refresh: 3 Hz
+
+
 def log(text: str) -> None:
-    print(f"{PROG}: {text}", file=sys.stderr, flush=True)
+    # On a terminal an event line first erases watch's live status line, which is then redrawn below it.
+    prefix = CLEAR_LINE if sys.stderr.isatty() else ""
+    print(f"{prefix}{PROG}: {text}", file=sys.stderr, flush=True)
 
 
 # --- the session: link, tlog, Rerun -------------------------------------------------------------
@@ -164,8 +171,10 @@ def _json_safe(value: Any) -> Any:
 
 def cmd_status(args: argparse.Namespace, session: Session) -> int:
     vehicle = session.connect()
+    tracker = FlightStatusTracker()
+    vehicle.listeners.append(tracker.take)
     law = parameter_client.read(vehicle, "CTRL_LAW")
-    vehicle.wait_for(lambda m: False, 1.0)  # a second of traffic for the link quality
+    vehicle.wait_for(lambda m: False, 1.0)  # a second of traffic for the link quality and the flight values
     hb = vehicle.heartbeat
     document = {
         "system": hb.get_srcSystem(),
@@ -179,12 +188,14 @@ def cmd_status(args: argparse.Namespace, session: Session) -> int:
         "link_lost": vehicle.quality.lost,
         "link_quality_percent": vehicle.quality.percent,
         "signing": bool(args.signing_key_file),
+        "flight": tracker.status.to_json(),
     }
     text = (
         f"vehicle {document['system']}/{document['component']} ({document['type']}): mode {document['mode']}, "
         f"law {document['law']}, {'armed' if document['armed'] else 'disarmed'}, {document['system_status']}; "
         f"link {document['link_quality_percent']:.1f}% "
-        f"({vehicle.quality.received} received, {vehicle.quality.lost} lost)"
+        f"({vehicle.quality.received} received, {vehicle.quality.lost} lost)\n"
+        f"{status_line(tracker.status)}"
     )
     emit(args, document, text)
     return EXIT_OK
@@ -284,14 +295,26 @@ def cmd_watch(args: argparse.Namespace, session: Session) -> int:
     def count(msg: Any) -> None:
         counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
 
-    vehicle.listeners.append(count)
+    tracker = FlightStatusTracker()
+    vehicle.listeners += [count, tracker.take]
+    live = sys.stderr.isatty() and not args.json  # the live line on a terminal only; off it, the summary alone
     log("watching; Ctrl-C to stop")
     end = time.monotonic() + (args.seconds if args.seconds is not None else math.inf)
-    while time.monotonic() < end:
-        vehicle.pump(0.05)
-        if not vehicle.link_alive(5.0):
-            raise VehicleUnreachableError("link lost: no HEARTBEAT from the vehicle for 5 s")
-    emit(args, {"messages": counts}, "\n".join(f"{k:<28s}{v:8d}" for k, v in sorted(counts.items())))
+    shown_at = -math.inf
+    try:
+        while time.monotonic() < end:
+            vehicle.pump(0.05)
+            if not vehicle.link_alive(5.0):
+                raise VehicleUnreachableError("link lost: no HEARTBEAT from the vehicle for 5 s")
+            if live and time.monotonic() - shown_at >= STATUS_REFRESH_S:
+                print(f"{CLEAR_LINE}{status_line(tracker.status)}", end="", file=sys.stderr, flush=True)
+                shown_at = time.monotonic()
+    finally:
+        if live:
+            print(CLEAR_LINE, end="", file=sys.stderr, flush=True)
+    document = {"messages": counts, "flight": tracker.status.to_json()}
+    summary = [f"{k:<28s}{v:8d}" for k, v in sorted(counts.items())] + [status_line(tracker.status)]
+    emit(args, document, "\n".join(summary))
     return EXIT_OK
 
 
@@ -330,7 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    s = sub.add_parser("status", help="vehicle, mode, law, armed state and link quality")
+    s = sub.add_parser(
+        "status", help="vehicle, mode, law, armed state, link quality, and alpha, V, gamma, chi, altitude, load factor"
+    )
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_status)
 
@@ -388,7 +413,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_maneuver)
 
-    s = sub.add_parser("watch", help="stream telemetry to Rerun and the tlog until Ctrl-C")
+    s = sub.add_parser(
+        "watch",
+        help="stream telemetry to Rerun and the tlog until Ctrl-C, with a live status line on a terminal",
+        description=(
+            "Record the vehicle's telemetry (tlog, Rerun) until Ctrl-C or --seconds. On a terminal one status line "
+            "(mode, law, alpha, beta, mu, V, gamma, chi, altitude, load factor, failsafe) refreshes at 3 Hz and "
+            "events (mode changes, the vehicle's messages, refusals) print above it as they come; off a terminal "
+            "only the summary prints: message counts and the last status (--json: one object)."
+        ),
+    )
     s.add_argument("--seconds", type=finite_number, help="stop after this many seconds")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_watch)

@@ -15,6 +15,6 @@ def _cli_names(enum: str) -> dict[int, str]:
 
 
 MODE_NAMES = _cli_names("NDIDO_CUSTOM_MODE")  # hold, rates, aero-angles, trajectory, maneuver, failsafe
-LAW_NAMES = _cli_names("NDIDO_LAW")  # ndi, ndi-do, indi
+LAW_NAMES = _cli_names("NDIDO_LAW")  # ndi, ndi-do, indi, adrc, smc, ibks, indi-sync
 MANEUVER_STATE_NAMES = _cli_names("NDIDO_MANEUVER_STATE")  # idle, uploading, loaded, running, completed, ...
 SYSTEM_STATE_NAMES = _cli_names("MAV_STATE")  # standby, active, critical, ...

@@ -329,3 +329,52 @@ def test_setpoints_before_the_first_segment_hold_the_trim():
     assert rows[0, SP_THRUST] == pytest.approx(3.7e4)
     assert rows[-1, 0] == pytest.approx(math.radians(10.0))
     assert rows[-1, SP_THRUST] == pytest.approx(1.5e5)
+
+
+# --- A course reversal in the trajectory mode (issue 16) ----------------------------------------------------
+
+COURSE_REVERSAL = """
+name = "course-reversal"
+description = "From 200 m/s level: V 150 m/s, gamma -10 deg, chi 180 deg"
+vehicle = "full-scale"
+mode = "trajectory"
+duration_s = 60.0
+[initial]
+speed_m_s = 200.0
+altitude_m = 3000.0
+[tracking]
+error_bound = 1.0    # the speed falls at the rate idle thrust allows, slower than 30% in 2 s (no divergence)
+error_time_s = 2.0
+[[segment]]
+start_s = 0.0
+[[segment]]
+start_s = 2.0
+speed_m_s = 150.0
+gamma_deg = -10.0
+chi_deg = 180.0
+"""
+GAMMA_ERROR_BOUND_DEG = 5.0  # issue 16's goal after the bank is established
+
+
+@pytest.mark.parametrize("plant", ["design", "truth"])
+def test_a_course_reversal_keeps_its_flight_path_and_turns_one_way(plant):
+    """The alpha command is solved for the bank flown, so gamma holds -10 deg while the 60 deg bank rolls in
+    (it climbed to +36 deg before), and the course turns through 180 deg one way, no reversal."""
+    from ndido_sim.run import T_CHI, T_GAMMA, T_MU
+
+    result = run_scenario(parse_scenario(COURSE_REVERSAL, source="reversal.toml"), "ndi-do", plant=plant)
+    assert not result.diverged, result.divergence_reason
+    t, mu = result.truth[:, T_TIME], result.truth[:, T_MU]
+    mu_max = ParameterSet().get("OUT_MU_MAX")
+    assert np.max(np.abs(mu)) <= mu_max + math.radians(2.0)  # the bank limit, to the middle loop's overshoot
+    established = np.flatnonzero(np.abs(mu) >= 0.9 * mu_max)[0]  # the bank established
+    gamma_error = np.degrees(result.truth[established:, T_GAMMA]) + 10.0
+    assert np.max(np.abs(gamma_error)) <= GAMMA_ERROR_BOUND_DEG
+    assert np.max(np.degrees(result.truth[:, T_GAMMA])) < 1.0  # never the climb the reversal used to make
+    chi = np.degrees(np.unwrap(result.truth[:, T_CHI]))
+    turned = chi[-1] - chi[0]
+    assert abs(abs(turned) - 180.0) < 2.0  # the course reached
+    direction = np.sign(turned)
+    backwards = np.max(direction * (np.maximum.accumulate(direction * chi) - direction * chi))
+    assert backwards < 2.0, f"the turn went back {backwards:.1f} deg"
+    assert t[-1] == pytest.approx(60.0)

@@ -297,3 +297,25 @@ def test_observer_sees_only_the_saturated_increment():
     z_expected = z + DT * (-gains * (z + gains * i_omega + f_term + g_matrix @ (u_applied - u_star)))
     observer_update(z, gains, i_omega, f_term, g_matrix, u_applied, u_star, DT)
     np.testing.assert_allclose(z, z_expected, rtol=1e-12)
+
+
+# --- the outer loop's course error: the short way, and no reversal through +/-180 deg ------------------------
+
+
+def test_course_error_takes_the_short_way_and_keeps_a_large_turn_through_180_deg():
+    from autopilot.law.outer_loop import TURN_LATCH_RAD, course_error
+
+    turn = np.zeros(1)
+    assert course_error(math.radians(30.0), math.radians(-20.0), turn) == pytest.approx(math.radians(50.0))
+    assert turn[0] == 0.0  # small errors latch nothing
+    assert course_error(math.radians(-170.0), math.radians(170.0), turn) == pytest.approx(math.radians(20.0))
+    # A reversal: chi_c = 180 deg from chi = 0 starts one way (wrap's -180) ...
+    first = course_error(math.pi, 0.0, turn)
+    assert abs(first) == pytest.approx(math.pi) and turn[0] == math.copysign(1.0, first)
+    # ... and a drift the other way (5 deg against the turn), which flips wrap's sign, does not turn it round:
+    # the error grows past 180 deg instead.
+    drifted = course_error(math.pi, -turn[0] * math.radians(5.0), turn)
+    assert drifted * turn[0] == pytest.approx(math.radians(185.0))
+    # Once the error is small again the latch lets go and wrap's short way is back.
+    assert course_error(math.pi, math.pi - 0.5 * TURN_LATCH_RAD, turn) == pytest.approx(0.5 * TURN_LATCH_RAD)
+    assert turn[0] == 0.0

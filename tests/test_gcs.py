@@ -23,6 +23,7 @@ import pytest
 from rrd_reading import component_rows, temporal_chunks, verify_rrd
 from sitl_harness import read_until
 from test_sitl_end_to_end import STARTUP_TIMEOUT_S, Launcher  # the launcher harness, shared with the SITL's own test
+from tlog_reading import tlog_messages
 
 import mavlink_bridge  # noqa: F401
 from mavlink_bridge.link import free_udp_port
@@ -85,6 +86,21 @@ def test_status_reports_the_vehicle(gcs: GcsRunner) -> None:
     assert doc["system"] == 1 and doc["component"] == 1 and doc["type"] == "fixed-wing"
     assert doc["mode"] == "hold" and doc["law"] == "ndi-do" and doc["armed"] is True
     assert doc["link_received"] > 10 and doc["link_quality_percent"] > 50.0
+    # The flight's own figures, from its telemetry (the vehicle holds its trim: 200 m/s, 3000 m, about 1 g).
+    flight = doc["flight"]
+    assert flight["mode"] == "hold" and flight["law"] == "ndi-do" and flight["failsafe"] is False
+    assert 150.0 < flight["airspeed_m_s"] < 250.0 and 2000.0 < flight["altitude_m"] < 4000.0
+    assert 0.5 < flight["load_factor_g"] < 1.5 and abs(flight["gamma_deg"]) < 30.0
+
+
+def test_watch_off_a_terminal_prints_the_summary_only(gcs: GcsRunner) -> None:
+    """Piped (not a TTY): no live line on stderr, the summary with the last status on stdout."""
+    result = gcs.run("watch", "--seconds", "1.5")
+    assert result.returncode == 0, result.stderr
+    assert "\x1b[K" not in result.stderr
+    assert "NDIDO_FLIGHT_STATE" in result.stdout and " m/s " in result.stdout and "no failsafe" in result.stdout
+    document = gcs.json("watch", "--seconds", "1.0")
+    assert document["messages"]["HEARTBEAT"] >= 1 and document["flight"]["airspeed_m_s"] > 0.0
 
 
 def test_params_get_set_and_refusals_leave_the_value(gcs: GcsRunner) -> None:
@@ -169,19 +185,6 @@ def test_scenario_for_another_vehicle_is_refused(gcs: GcsRunner) -> None:
     assert gcs.json("status")["mode"] == "hold"
 
 
-def _tlog_messages(path: Path) -> list:
-    from mavlink_bridge.binding import bind_dialect
-
-    bind_dialect()
-    from pymavlink import mavutil
-
-    log = mavutil.mavlink_connection(str(path), dialect="ndido")
-    out = []
-    while (msg := log.recv_msg()) is not None:
-        out.append(msg)
-    return out
-
-
 def test_cobra_maneuver_metrics_tlog_and_recording(gcs: GcsRunner, tmp_path: Path) -> None:
     from autopilot.scenario import load_scenario
     from autopilot.tracking_metrics import T_ALPHA, tracking_metrics
@@ -205,7 +208,7 @@ def test_cobra_maneuver_metrics_tlog_and_recording(gcs: GcsRunner, tmp_path: Pat
     # over the same rows to the float32 of the wire (measured: 1e-6 relative); all rows: within 2%.
     from gcs.flight_record import FlightRecord
 
-    msgs = _tlog_messages(tlog)
+    msgs = tlog_messages(tlog)
     running = [m for m in msgs if m.get_type() == "NDIDO_MANEUVER_STATUS" and m.state == 3]
     record = FlightRecord(load_scenario("cobra"), running[0].upload_id)
     for m in msgs:
@@ -282,7 +285,7 @@ def test_ctrl_c_during_a_maneuver_is_quick_and_leaves_whole_records(gcs: GcsRunn
     assert acknowledged < 1.0, f"Ctrl-C acknowledged after {acknowledged:.2f} s"
     assert exited < 10.0, f"exit {exited:.2f} s after Ctrl-C"
     assert "the tlog and the recording are closed" in rest
-    msgs = _tlog_messages(tlog)
+    msgs = tlog_messages(tlog)
     assert any(m.get_type() == "NDIDO_FLIGHT_STATE" for m in msgs)
     verify_rrd(rrd)
     # The vehicle flies on (its GCS-lost failsafe would take over after 3 s); the next GCS finds it.
@@ -315,7 +318,7 @@ def test_lost_link_during_a_maneuver_exits_3_with_whole_records(tmp_path: Path) 
     rest = proc.communicate(timeout=60)[1]
     assert proc.returncode == 3, rest[-2000:]
     assert "link lost" in rest
-    assert any(m.get_type() == "NDIDO_FLIGHT_STATE" for m in _tlog_messages(tlog))
+    assert any(m.get_type() == "NDIDO_FLIGHT_STATE" for m in tlog_messages(tlog))
     verify_rrd(rrd)
 
 

@@ -80,7 +80,8 @@ CS_SYNC_GYRO = 31  # 6: indi-sync/ibks filter on the gyro: value (rad/s) then ra
 CS_SERVO = 37  # 6: onboard servo-model estimate of the surface positions (rad)
 CS_SYNC_SERVO = 43  # 12: the same filter on that estimate: value (rad) then rate (rad/s)
 CS_SYNC_OMEGA_C = 55  # 6: ibks's command filter on w_c: value (rad/s) then rate (rad/s^2)
-N_CSTATE = 61
+CS_TURN = 61  # the outer loop's course-turn latch: 0, or the sign of the large turn under way
+N_CSTATE = 62
 
 # Telemetry vector.
 TL_OMEGA_C = 0  # 3: commanded body rates (rad/s)
@@ -138,6 +139,7 @@ def enter_mode(mode: int, cstate: np.ndarray) -> None:
         cstate[CS_XI : CS_XI + 3] = 0.0
     if mode == MODE_TRAJECTORY:
         cstate[CS_ALPHA_C] = cstate[CS_X_PREV]
+        cstate[CS_TURN] = 0.0  # a new course command picks its own way round
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -284,16 +286,19 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
 
     # Outer loop.
     if mode == MODE_TRAJECTORY:
+        flown = work[_W_LAW + 2, :4]
+        flown[0], flown[1], flown[2], flown[3] = speed, gamma, chi, mu
+        limits_out = work[_W_LAW + 2, 4:6]
+        limits_out[0], limits_out[1] = params[prm.OUT_NZ_MAX], params[prm.OUT_MU_MAX]
         outer_loop(
             setpoint,
-            speed,
-            gamma,
-            chi,
+            flown,
             rho,
             cstate[CS_ALPHA_C],
             u_star,
             params[prm.OUT_OMEGA_V : prm.OUT_OMEGA_C + 1],
-            params[prm.OUT_NZ_MAX],
+            limits_out,
+            cstate[CS_TURN : CS_TURN + 1],
             P,
             tables,
             scratch[0],

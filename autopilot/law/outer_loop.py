@@ -77,23 +77,51 @@ def solve_alpha_command(alpha0, qs, longitudinal_demand, normal_demand, surfaces
     return a
 
 
+TURN_LATCH_RAD = 0.5 * math.pi  # a course error above this keeps the turn direction it started with
+
+
 @numba.njit(cache=True, error_model="numpy")
-def outer_loop(s_c, speed, gamma, chi, rho, alpha_prev, surfaces, omegas, nz_max, P, tables, coeffs, iterations, out):
+def course_error(chi_c, chi, turn):
+    """The course error (rad) the reference flies, short way round; turn[0] latches the direction of a large one.
+
+    A course change of about 180 deg has two short ways that swap with every overshoot: wrap() alone reverses
+    the turn each time the error crosses +/-180 deg. Once the error exceeds TURN_LATCH_RAD the turn keeps its
+    sign (the error is taken the long way, past 180 deg, if it must) until the error is back below it."""
+    error = wrap(chi_c - chi)
+    if abs(error) <= TURN_LATCH_RAD:
+        turn[0] = 0.0
+        return error
+    if turn[0] == 0.0:
+        turn[0] = 1.0 if error > 0.0 else -1.0
+    if error * turn[0] < 0.0:  # crossed 180 deg: keep turning the way we were
+        error += 2.0 * math.pi * turn[0]
+    return error
+
+
+@numba.njit(cache=True, error_model="numpy")
+def outer_loop(s_c, flown, rho, alpha_prev, surfaces, omegas, limits, turn, P, tables, coeffs, iterations, out):
     """[alpha_c, mu_c, thrust_c] into out[3] (thrust within the engine limits).
 
-    The normal-acceleration demand is limited to [0, nz_max] g, keeping its direction:
-    envelope protection that Eq. 28's first-order reference does not have.
+    flown: the measured [V, gamma, chi, mu]; limits: [nz_max (g), mu_max (rad)]; turn: the course latch
+    (course_error). The normal-acceleration demand is limited to [0, nz_max] g keeping its direction, and its
+    bank to +/-mu_max; alpha_c is solved for the demand's component along the lift direction of the bank
+    actually flown (docs/control-laws.md, "Outer loop": so that the climb does not balloon while it rolls in).
     """
+    speed, gamma, chi, mu = flown[0], flown[1], flown[2], flown[3]
+    nz_max, mu_max = limits[0], limits[1]
     g = P[vp.P_GRAVITY]
     mass = P[vp.P_MASS]
     v_dot_c = omegas[0] * (s_c[0] - speed)
     gamma_dot_c = omegas[1] * (s_c[1] - gamma)
-    chi_dot_c = omegas[2] * wrap(s_c[2] - chi)
+    chi_dot_c = omegas[2] * course_error(s_c[2], chi, turn)
     # Never ask for a net downward normal force: Eq. 29 would answer it with an inverted bank
     # (mu_c = 180 deg) and a pull, which is how a level-off from a climb became a 40 deg dive.
     # At 0 g the flight path still bends down at g cos(gamma) / V.
     vertical = max(speed * gamma_dot_c + g * math.cos(gamma), 0.0)
     lateral = speed * chi_dot_c * math.cos(gamma)
+    # Bank limit: the lateral demand a bank of mu_max can give with this vertical one.
+    reach = vertical * math.tan(mu_max)
+    lateral = max(-reach, min(reach, lateral))
     # Load-factor limit keeping the demand's direction, so mu_c is the unconstrained Eq. 29 bank.
     limit = nz_max * g
     demand = math.sqrt(vertical * vertical + lateral * lateral)
@@ -103,7 +131,10 @@ def outer_loop(s_c, speed, gamma, chi, rho, alpha_prev, surfaces, omegas, nz_max
     mu_c = math.atan2(lateral, vertical)  # Eq. 29
     qs = 0.5 * rho * speed * speed * P[vp.P_AREA]
     longitudinal = mass * (v_dot_c + g * math.sin(gamma))
-    normal = mass * math.sqrt(vertical * vertical + lateral * lateral)
+    # The wing pulls along the bank flown, not the one commanded: the demand's component along it. At
+    # mu = mu_c it is the whole demand; while the bank rolls in, only what that bank can use.
+    along = max(vertical * math.cos(mu) + lateral * math.sin(mu), 0.0)
+    normal = mass * along
     alpha_c = solve_alpha_command(alpha_prev, qs, longitudinal, normal, surfaces, P, tables, coeffs, iterations)
     _, drag = lift_drag(alpha_c, qs, surfaces, P, tables, coeffs)
     thrust = (longitudinal + drag) / math.cos(alpha_c)  # Eq. 31 (beta_c = 0)

@@ -98,6 +98,7 @@ N_PARAMS = len(TABLE)
     SMC_PHI,
     SYNC_FILT_WN,
     SYNC_FILT_ZETA,
+    OUT_MU_MAX,
 ) = range(N_PARAMS)
 _CONSTANT_NAMES = [
     "NDI_OMEGA_P",
@@ -129,6 +130,7 @@ _CONSTANT_NAMES = [
     "SMC_PHI",
     "SYNC_FILT_WN",
     "SYNC_FILT_ZETA",
+    "OUT_MU_MAX",
 ]
 if tuple(_CONSTANT_NAMES) != tuple(p.name for p in TABLE):
     raise ParameterError("autopilot/params.toml and the index constants in parameters.py disagree")

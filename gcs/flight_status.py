@@ -1,0 +1,112 @@
+"""What the vehicle is doing now, from its telemetry: the values of ``ndido-gcs status`` and ``watch``'s live line.
+
+``FlightStatusTracker.take`` follows the messages a vehicle streams by default (docs/mavlink.md):
+HEARTBEAT (mode, armed, failsafe), NDIDO_OBSERVER (law), NDIDO_FLIGHT_STATE (alpha, beta, mu, V, gamma,
+chi), GLOBAL_POSITION_INT (altitude above mean sea level) and HIGHRES_IMU (the load factor, from the
+specific force along body z). ``status_line`` renders one terminal line of it; ``to_json`` gives the same
+values in user units, each named with its unit (``alpha_deg``). Nothing here touches a socket or a clock:
+a tlog's messages render the same line as the live link's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from gcs.vehicle_names import LAW_NAMES, MODE_NAMES
+from mavlink_bridge.generated import ndido as mavlink
+from mavlink_bridge.identities import AUTOPILOT_COMPONENT, AUTOPILOT_SYSTEM
+from sitl_plant.aircraft.vehicle import GRAVITY_M_S2
+
+FAILSAFE_MODE = next(code for code, name in MODE_NAMES.items() if name == "failsafe")
+
+
+@dataclass
+class FlightStatus:
+    """The latest value of each figure; NaN (JSON null) until its message has arrived."""
+
+    mode: str = "-"
+    law: str = "-"
+    armed: bool = False
+    failsafe: bool = False
+    alpha_deg: float = math.nan
+    beta_deg: float = math.nan
+    mu_deg: float = math.nan
+    airspeed_m_s: float = math.nan
+    gamma_deg: float = math.nan
+    chi_deg: float = math.nan
+    altitude_m: float = math.nan
+    load_factor_g: float = math.nan
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class FlightStatusTracker:
+    """Folds the vehicle's messages into a FlightStatus (a VehicleLink listener)."""
+
+    def __init__(self) -> None:
+        self.status = FlightStatus()
+
+    def take(self, msg: Any) -> None:
+        if msg.get_srcSystem() != AUTOPILOT_SYSTEM or msg.get_srcComponent() != AUTOPILOT_COMPONENT:
+            return
+        handler = _HANDLERS.get(msg.get_type())
+        if handler is not None:
+            handler(self.status, msg)
+
+
+def _heartbeat(s: FlightStatus, msg: Any) -> None:
+    s.mode = MODE_NAMES.get(msg.custom_mode, str(msg.custom_mode))
+    s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    s.failsafe = msg.custom_mode == FAILSAFE_MODE or msg.system_status == mavlink.MAV_STATE_CRITICAL
+
+
+def _observer(s: FlightStatus, msg: Any) -> None:
+    s.law = LAW_NAMES.get(msg.law, str(msg.law))
+
+
+def _flight_state(s: FlightStatus, msg: Any) -> None:
+    s.alpha_deg, s.beta_deg, s.mu_deg = (math.degrees(v) for v in (msg.alpha, msg.beta, msg.mu))
+    s.gamma_deg, s.chi_deg = math.degrees(msg.gamma), math.degrees(msg.chi)
+    s.airspeed_m_s = float(msg.airspeed)
+
+
+def _position(s: FlightStatus, msg: Any) -> None:
+    s.altitude_m = msg.alt / 1000.0  # mm above mean sea level
+
+
+def _imu(s: FlightStatus, msg: Any) -> None:
+    # n = -f_z / g: the specific force along body z (FRD, down) is -g in level flight, -n g in a pull.
+    s.load_factor_g = -float(msg.zacc) / GRAVITY_M_S2
+
+
+_HANDLERS = {
+    "HEARTBEAT": _heartbeat,
+    "NDIDO_OBSERVER": _observer,
+    "NDIDO_FLIGHT_STATE": _flight_state,
+    "GLOBAL_POSITION_INT": _position,
+    "HIGHRES_IMU": _imu,
+}
+
+
+def _figure(value: float, spec: str, unit: str) -> str:
+    return f"{value:{spec}}{unit}" if math.isfinite(value) else "-"
+
+
+def status_line(s: FlightStatus) -> str:
+    """One terminal line: mode, law, the flow and flight-path angles, speed, altitude, load factor, failsafe."""
+    return " | ".join(
+        (
+            f"{s.mode}{'' if s.armed else ' (disarmed)'}",
+            s.law,
+            f"alpha {_figure(s.alpha_deg, '6.1f', ' deg')}  beta {_figure(s.beta_deg, '5.1f', ' deg')}  "
+            f"mu {_figure(s.mu_deg, '6.1f', ' deg')}",
+            f"V {_figure(s.airspeed_m_s, '5.1f', ' m/s')}  gamma {_figure(s.gamma_deg, '5.1f', ' deg')}  "
+            f"chi {_figure(s.chi_deg, '6.1f', ' deg')}",
+            f"h {_figure(s.altitude_m, '6.0f', ' m')}",
+            f"n {_figure(s.load_factor_g, '4.2f', ' g')}",
+            "FAILSAFE" if s.failsafe else "no failsafe",
+        )
+    )
