@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import signal
 import sys
 import threading
@@ -172,6 +173,7 @@ def _json_safe(value: Any) -> Any:
 def cmd_status(args: argparse.Namespace, session: Session) -> int:
     vehicle = session.connect()
     tracker = FlightStatusTracker()
+    tracker.take(vehicle.heartbeat)  # the one connect() waited for: the mode even if no other comes in the second
     vehicle.listeners.append(tracker.take)
     law = parameter_client.read(vehicle, "CTRL_LAW")
     vehicle.wait_for(lambda m: False, 1.0)  # a second of traffic for the link quality and the flight values
@@ -307,7 +309,9 @@ def cmd_watch(args: argparse.Namespace, session: Session) -> int:
             if not vehicle.link_alive(5.0):
                 raise VehicleUnreachableError("link lost: no HEARTBEAT from the vehicle for 5 s")
             if live and time.monotonic() - shown_at >= STATUS_REFRESH_S:
-                print(f"{CLEAR_LINE}{status_line(tracker.status)}", end="", file=sys.stderr, flush=True)
+                # One screen row: a line wider than the terminal would wrap, and CLEAR_LINE erases one row only.
+                width = shutil.get_terminal_size().columns - 1
+                print(f"{CLEAR_LINE}{status_line(tracker.status)[:width]}", end="", file=sys.stderr, flush=True)
                 shown_at = time.monotonic()
     finally:
         if live:
@@ -420,7 +424,8 @@ def build_parser() -> argparse.ArgumentParser:
             "Record the vehicle's telemetry (tlog, Rerun) until Ctrl-C or --seconds. On a terminal one status line "
             "(mode, law, alpha, beta, mu, V, gamma, chi, altitude, load factor, failsafe) refreshes at 3 Hz and "
             "events (mode changes, the vehicle's messages, refusals) print above it as they come; off a terminal "
-            "only the summary prints: message counts and the last status (--json: one object)."
+            "nothing prints while it runs. At the end of --seconds the summary prints: message counts and the "
+            "last status (--json: one object)."
         ),
     )
     s.add_argument("--seconds", type=finite_number, help="stop after this many seconds")

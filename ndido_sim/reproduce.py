@@ -706,8 +706,9 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
         "reproduce",
         help="regenerate the paper comparison report (docs/results)",
         description=(
-            "Fly every study we can set beside the paper's, on the design and the truth plant, and write "
-            "OUT/README.md with its figures (about ten minutes on 2 cores; --quick checks the pipeline)."
+            "Fly every study we can set beside the paper's, on the design and the truth plant, then the seven "
+            "laws beyond it (Section 6's sentences judged), and write OUT/README.md with its figures (5-12 minutes "
+            "on 2 cores; --quick checks the pipeline)."
         ),
     )
     parser.add_argument("--out", default="docs/results", help="output folder (default docs/results)")

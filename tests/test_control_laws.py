@@ -305,7 +305,7 @@ def test_observer_sees_only_the_saturated_increment():
 def test_course_error_takes_the_short_way_and_keeps_a_large_turn_through_180_deg():
     from autopilot.law.outer_loop import TURN_LATCH_RAD, course_error
 
-    turn = np.zeros(1)
+    turn = np.zeros(2)
     assert course_error(math.radians(30.0), math.radians(-20.0), turn) == pytest.approx(math.radians(50.0))
     assert turn[0] == 0.0  # small errors latch nothing
     assert course_error(math.radians(-170.0), math.radians(170.0), turn) == pytest.approx(math.radians(20.0))
@@ -319,3 +319,10 @@ def test_course_error_takes_the_short_way_and_keeps_a_large_turn_through_180_deg
     # Once the error is small again the latch lets go and wrap's short way is back.
     assert course_error(math.pi, math.pi - 0.5 * TURN_LATCH_RAD, turn) == pytest.approx(0.5 * TURN_LATCH_RAD)
     assert turn[0] == 0.0
+    # A new command mid-turn picks its own way: latched left for 180 deg at chi = -100 deg, the command 0 deg
+    # is 100 deg to the right, not 260 to the left.
+    turn[:] = 0.0
+    course_error(math.pi, 0.0, turn)
+    assert turn[0] == -1.0
+    course_error(math.pi, math.radians(-100.0), turn)
+    assert course_error(0.0, math.radians(-100.0), turn) == pytest.approx(math.radians(100.0))

@@ -80,8 +80,8 @@ CS_SYNC_GYRO = 31  # 6: indi-sync/ibks filter on the gyro: value (rad/s) then ra
 CS_SERVO = 37  # 6: onboard servo-model estimate of the surface positions (rad)
 CS_SYNC_SERVO = 43  # 12: the same filter on that estimate: value (rad) then rate (rad/s)
 CS_SYNC_OMEGA_C = 55  # 6: ibks's command filter on w_c: value (rad/s) then rate (rad/s^2)
-CS_TURN = 61  # the outer loop's course-turn latch: 0, or the sign of the large turn under way
-N_CSTATE = 62
+CS_TURN = 61  # 2: the outer loop's course-turn latch: 0 or the large turn's sign, and the chi_c it is for (rad)
+N_CSTATE = 63
 
 # Telemetry vector.
 TL_OMEGA_C = 0  # 3: commanded body rates (rad/s)
@@ -298,7 +298,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
             u_star,
             params[prm.OUT_OMEGA_V : prm.OUT_OMEGA_C + 1],
             limits_out,
-            cstate[CS_TURN : CS_TURN + 1],
+            cstate[CS_TURN : CS_TURN + 2],
             P,
             tables,
             scratch[0],

@@ -1,12 +1,13 @@
 """Outer loop: trajectory s = [V, gamma, chi] -> [alpha_c, mu_c] and thrust (Section 3.1.3, Eqs. 28-31).
 
-Reference (Eq. 28):   s_dot_c = Omega_s (s_c - s), chi error wrapped.
+Reference (Eq. 28):   s_dot_c = Omega_s (s_c - s), chi error wrapped (a large turn keeps its way: course_error).
 Bank (Eq. 29):        mu_c = atan2(V chi_dot_c cos(gamma), V gamma_dot_c + g cos(gamma))
 Angle of attack (Eq. 30, regular form): with beta = 0 and no side force, the
 flight-path equations
     m V gamma_dot      = (L + T sin a) cos mu - m g cos gamma
     m V chi_dot cos g  = (L + T sin a) sin mu
-need the normal force L + T sin a = m a_n, a_n = |(V gamma_dot_c + g cos g, V chi_dot_c cos g)|;
+need the normal force L + T sin a = m a_n. For the commanded bank a_n = |(V gamma_dot_c + g cos g,
+V chi_dot_c cos g)|; we solve for its component along the bank flown (outer_loop; docs/control-laws.md);
 with T from the speed equation, T cos a = m V_dot_c + D + m g sin gamma, this is
     R(a) = L(a) cos a + (m V_dot_c + D(a) + m g sin gamma) sin a - m a_n cos a = 0.
 The printed Eq. 30 is this equation's lateral component multiplied by sin mu,
@@ -82,17 +83,21 @@ TURN_LATCH_RAD = 0.5 * math.pi  # a course error above this keeps the turn direc
 
 @numba.njit(cache=True, error_model="numpy")
 def course_error(chi_c, chi, turn):
-    """The course error (rad) the reference flies, short way round; turn[0] latches the direction of a large one.
+    """The course error (rad) the reference flies, short way round; turn latches the direction of a large one.
 
     A course change of about 180 deg has two short ways that swap with every overshoot: wrap() alone reverses
     the turn each time the error crosses +/-180 deg. Once the error exceeds TURN_LATCH_RAD the turn keeps its
-    sign (the error is taken the long way, past 180 deg, if it must) until the error is back below it."""
+    sign (the error is taken the long way, past 180 deg, if it must) until the error is back below it.
+    turn[0] is that sign (0: none), turn[1] the command it was taken for: a new course command picks its
+    own way round."""
     error = wrap(chi_c - chi)
-    if abs(error) <= TURN_LATCH_RAD:
+    if abs(error) <= TURN_LATCH_RAD or chi_c != turn[1]:
         turn[0] = 0.0
+    if abs(error) <= TURN_LATCH_RAD:
         return error
     if turn[0] == 0.0:
         turn[0] = 1.0 if error > 0.0 else -1.0
+        turn[1] = chi_c
     if error * turn[0] < 0.0:  # crossed 180 deg: keep turning the way we were
         error += 2.0 * math.pi * turn[0]
     return error
