@@ -242,7 +242,7 @@ def _output_path(check, path: str | None) -> Path | None:
 
 
 def _fly(scenario, law: str, args: argparse.Namespace):
-    from ndido_sim.run import metrics, other_sensors, run_scenario
+    from ndido_sim.run import run_with_noise_twin
 
     choice = plant_choice(args)
     options = {
@@ -255,9 +255,8 @@ def _fly(scenario, law: str, args: argparse.Namespace):
     print(
         f"flying {scenario.name} under {law} on {choice.describe()} (the first run compiles, ~20 s)...", file=sys.stderr
     )
-    result = run_scenario(scenario, law, sensors=args.sensors, **options)
-    twin = run_scenario(scenario, law, sensors=other_sensors(result), **options)  # for noise_sensitivity
-    return result, run_report(result, metrics(result, twin), choice)
+    result, flown_metrics = run_with_noise_twin(scenario, law, sensors=args.sensors, **options)
+    return result, run_report(result, flown_metrics, choice)
 
 
 def _parameters(args: argparse.Namespace) -> ParameterSet:

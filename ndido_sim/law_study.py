@@ -19,7 +19,7 @@ from pathlib import Path
 from autopilot.law.parameters import LAW_NAMES, SMC_SUPER_TWISTING, ParameterSet
 from autopilot.scenario import load_scenario
 from ndido_sim.plant_options import DESIGN_PLANT, TRUTH_PLANT, PlantChoice
-from ndido_sim.run import RunResult, metrics, other_sensors, run_scenario
+from ndido_sim.run import RunResult, run_with_noise_twin
 
 STUDY_PLANTS = {"design": DESIGN_PLANT, "truth": TRUTH_PLANT}
 STUDY_SCENARIOS = ("cobra", "split-s", "rig-aoa-pulse", "tunnel-aoa-pulse")
@@ -60,10 +60,9 @@ COLUMNS = (  # (heading, metric or derived key, digits)
 def fly_variant(scenario_name: str, variant: Variant, plant: PlantChoice) -> tuple[RunResult, dict]:
     """The flight with the scenario's sensors, and its metrics with noise_sensitivity from its twin."""
     scenario = load_scenario(scenario_name)
-    options = {"parameters": ParameterSet(variant.overrides), **plant.options()}
-    result = run_scenario(scenario, variant.law, **options)
-    twin = run_scenario(scenario, variant.law, sensors=other_sensors(result), **options)
-    m = metrics(result, twin)
+    result, m = run_with_noise_twin(
+        scenario, variant.law, parameters=ParameterSet(variant.overrides), **plant.options()
+    )
     row = {
         "diverged": result.diverged,
         "divergence_reason": result.divergence_reason,

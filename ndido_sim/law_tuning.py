@@ -53,22 +53,26 @@ GRIDS = {
 }
 
 
-def _fly(law: str, overrides: dict[str, float]) -> dict:
+def tuning_flight(law: str, overrides: dict[str, float]) -> tuple[bool, dict[str, float]]:
+    """The procedure's flight of `law` with `overrides`: (diverged, its metrics)."""
     from ndido_sim.run import metrics, run_scenario
 
-    scenario = load_scenario(TUNING_SCENARIO)
     result = run_scenario(
-        scenario,
+        load_scenario(TUNING_SCENARIO),
         law,
         plant="design",
         sensors=TUNING_SENSORS,
         seed=TUNING_SEED,
         parameters=ParameterSet(overrides),
     )
-    m = metrics(result)
+    return result.diverged, metrics(result)
+
+
+def _fly(law: str, overrides: dict[str, float]) -> dict:
+    diverged, m = tuning_flight(law, overrides)
     return {
-        "diverged": result.diverged,
-        "rmse": m[scenario.primary_metric],
+        "diverged": diverged,
+        "rmse": m[load_scenario(TUNING_SCENARIO).primary_metric],
         "chattering_index": m["chattering_index"],
         "control_activity_deg_s": m["control_activity_deg_s"],
     }

@@ -286,6 +286,14 @@ def other_sensors(result: RunResult) -> str:
     return "realistic" if result.sensors_model == "perfect" else "perfect"
 
 
+def run_with_noise_twin(scenario: Scenario, law: str = "ndi-do", **options) -> tuple[RunResult, dict[str, float]]:
+    """Fly `scenario` (options as run_scenario's, `sensors` the flight's own) and its noise twin, the same
+    flight with the other sensor model; returns the flight and its metrics, noise_sensitivity included."""
+    result = run_scenario(scenario, law, **options)
+    twin = run_scenario(scenario, law, **{**options, "sensors": other_sensors(result)})
+    return result, metrics(result, twin)
+
+
 def metrics(result: RunResult, twin: RunResult | None = None) -> dict[str, float]:
     """Tracking metrics in deg, deg/s (or m/s), as `ndido-sim run --json` reports them.
 

@@ -18,10 +18,11 @@ from autopilot.law import incremental
 from autopilot.law.controller import CONTROL_PERIOD_S, TL_D_HAT
 from autopilot.law.inner_loop import differentiating_filter
 from autopilot.law.parameters import LAW_NAMES, SMC_SUPER_TWISTING, TABLE, ParameterSet
-from autopilot.scenario import load_scenario, parse_scenario
+from autopilot.scenario import parse_scenario
 from autopilot.tracking_metrics import chattering_index, control_activity
-from ndido_sim.law_tuning import CHATTER_RATIO_BOUND, GRIDS, TUNING_SEED, TUNING_SENSORS, tune
-from ndido_sim.run import T_ALPHA, T_P, T_Q, T_R, T_TIME, RunResult, metrics, run_scenario
+from ndido_sim import law_tuning
+from ndido_sim.law_tuning import CHATTER_RATIO_BOUND, GRIDS, tune
+from ndido_sim.run import T_ALPHA, T_P, T_Q, T_R, T_TIME, RunResult, run_scenario
 from sitl_plant.perturbations import disturbance_torque, environment_schedule
 
 NEW_LAWS = ("adrc", "smc", "ibks", "indi-sync")
@@ -131,16 +132,9 @@ def test_adrc_sees_an_injected_torque_in_flight():
 
 
 @functools.cache
-def tuning_flight(law: str, **overrides: float) -> dict:
-    result = run_scenario(
-        load_scenario("cobra"),
-        law,
-        plant="design",
-        sensors=TUNING_SENSORS,
-        seed=TUNING_SEED,
-        parameters=ParameterSet(overrides),
-    )
-    return metrics(result)
+def tuning_flight(law: str) -> dict:
+    """The metrics of law_tuning's flight (the design plant's Cobra, realistic sensors, seed 0)."""
+    return law_tuning.tuning_flight(law, {})[1]
 
 
 def test_smc_boundary_layer_keeps_the_chattering_index_below_the_bound():

@@ -159,8 +159,8 @@ def _sliding_mode_term(omega_c, omega, moment_aero, bandwidths, params, P, cstat
     s, gain = scratch[:3], scratch[3:6]
     for k in range(3):
         s[k] = omega_c[k] - omega[k]
-    out[0], out[1], out[2] = P[vp.P_IXX], P[vp.P_IYY], P[vp.P_IZZ]
-    sliding_mode.switching_gain(params[prm.SMC_D_FRAC], moment_aero, out, params[prm.SMC_ETA], gain)
+    inertia = P[vp.P_IXX], P[vp.P_IYY], P[vp.P_IZZ]
+    sliding_mode.switching_gain(params[prm.SMC_D_FRAC], moment_aero, *inertia, params[prm.SMC_ETA], gain)
     if int(params[prm.SMC_VARIANT]) == prm.SMC_SUPER_TWISTING:
         integrate = cstate[CS_SATURATED] < 0.5  # held while a surface saturates, as the compensator is
         twist = cstate[CS_TWIST : CS_TWIST + 3]
@@ -370,9 +370,9 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     elif law == prm.LAW_ADRC:
         _adrc_demand(omega_c, omega, f_term, g_matrix, u_star, params, P, cstate, vec_a, d_hat)
     elif law == prm.LAW_INDI_SYNC or law == prm.LAW_IBKS:
-        base = _synchronised_measurements(omega, u_star, params, P, cstate, work[_W_LAW + 1, :4])
+        phi = work[_W_LAW + 1, :4]  # the synchronised filter's coefficients, shared by both filters below
+        base = _synchronised_measurements(omega, u_star, params, P, cstate, phi)
         if law == prm.LAW_IBKS:
-            phi = work[_W_LAW + 1, :4]
             _backstepping_terms(mode, omega_c, x_c, alpha, beta, mu, cstate, phi, work[_W_LAW + 2], vec_a)
         rate = cstate[CS_SYNC_GYRO + 3 : CS_SYNC_GYRO + 6]  # w_dot_0, synchronised with the base
         f_term[0], f_term[1], f_term[2] = inertia_times(ixx, iyy, izz, ixz, rate[0], rate[1], rate[2])

@@ -29,10 +29,11 @@ INTEGRAL_FACTOR = 1.1  # k2 = 1.1 L
 
 
 @numba.njit(cache=True, error_model="numpy")
-def switching_gain(fraction, moment_aero, inertia_diagonal, eta, out):
+def switching_gain(fraction, moment_aero, ixx, iyy, izz, eta, out):
     """K_k = fraction |M_a,k| / I_kk + eta (rad/s^2), into out[3]."""
-    for k in range(3):
-        out[k] = fraction * abs(moment_aero[k]) / inertia_diagonal[k] + eta
+    out[0] = fraction * abs(moment_aero[0]) / ixx + eta
+    out[1] = fraction * abs(moment_aero[1]) / iyy + eta
+    out[2] = fraction * abs(moment_aero[2]) / izz + eta
 
 
 @numba.njit(cache=True, error_model="numpy")
