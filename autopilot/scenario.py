@@ -5,17 +5,25 @@ users pass their own by path). Degrees at this user-facing edge, always named;
 everything is converted to SI/radians here. Keys:
 
     name, description, vehicle ("full-scale" | "scale-model"), rig (bool),
-    mode ("rates" | "aero-angles" | "trajectory"), duration_s,
+    mode ("rates" | "aero-angles" | "trajectory" | "recover"), duration_s,
     surfaces ("all" | "inner-elevons"), sensors ("perfect" | "realistic": ndido-sim's default for it),
-    [initial]   speed_m_s, altitude_m (free flight) or alpha_deg (rig),
+    [initial]   speed_m_s, altitude_m (free flight) or alpha_deg (rig); free flight from an upset adds any of
+                roll_deg pitch_deg heading_deg (attitude), p_deg_s q_deg_s r_deg_s (body rates), alpha_deg
+                beta_deg (flow angles), each 0 when left out but pitch_deg, which defaults to alpha_deg
+                (a level flight path); alpha and beta within the aero database's range,
     [tracking]  error_bound (deg/s, deg, or fraction of commanded speed), error_time_s,
+                course_bound_deg (trajectory mode: the course error beyond the bank limit's reach),
+    [envelope]  lift: the envelope protections the scenario flies past on purpose, of "alpha",
+                "load-factor", "bank" and "speed" (autopilot.law.envelope_protection),
     [[segment]] start_s, then the mode's channels: p_deg_s q_deg_s r_deg_s |
-                alpha_deg beta_deg mu_deg | speed_m_s gamma_deg chi_deg (a number, or
-                "trim" for the trim value), and throttle: a fraction of maximum thrust,
-                "trim" or "idle".
+                alpha_deg beta_deg mu_deg | speed_m_s gamma_deg chi_deg | speed_m_s (recover: the
+                speed to recover to; a number, or "trim" for the trim value), and throttle: a fraction
+                of maximum thrust, "trim" or "idle".
 A channel left out of a segment keeps its previous value (the first segment
 starts from the trim: zero rates, trim alpha with zero beta and mu, or trim speed
-with level flight on the initial heading).
+with level flight on the initial heading). An upset scenario trims at the vehicle's
+default speed (its "trim" values and the recover mode's hold speed) and starts from
+the upset instead of that trim's state.
 """
 
 from __future__ import annotations
@@ -29,16 +37,30 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.law.controller import MODE_NAMES, N_SETPOINT, SP_THRUST
+from autopilot.law.envelope_protection import PROTECT_ALL, PROTECTION_NAMES
+from sitl_plant.aero.aero_database import (
+    G_ALPHA0,
+    G_ALPHA_INV,
+    G_BETA0,
+    G_BETA_INV,
+    G_NALPHA,
+    G_NBETA,
+    load_aero_database,
+)
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, load_vehicle
 
 CHANNELS = {
     "rates": (("p_deg_s", True), ("q_deg_s", True), ("r_deg_s", True)),
     "aero-angles": (("alpha_deg", True), ("beta_deg", True), ("mu_deg", True)),
     "trajectory": (("speed_m_s", False), ("gamma_deg", True), ("chi_deg", True)),
+    "recover": (("speed_m_s", False),),
 }
+assert tuple(CHANNELS) == MODE_NAMES  # the controller's modes, in its order
 SURFACE_MASKS = {"all": 63, "inner-elevons": 3}
 SENSOR_MODELS = ("perfect", "realistic")
-DEFAULT_ERROR_BOUND = {"rates": 60.0, "aero-angles": 60.0, "trajectory": 0.5}  # deg/s, deg, fraction of V
+DEFAULT_ERROR_BOUND = {"rates": 60.0, "aero-angles": 60.0, "trajectory": 0.5, "recover": math.inf}  # deg/s, deg, V
+DEFAULT_COURSE_BOUND_DEG = 45.0  # trajectory mode: a course error this far behind what the bank limit allows
+UPSET_RATE_LIMIT_DEG_S = 360.0  # an upset's body rates: the rate commands' own limit (vehicle/envelope.py)
 # Any body rate above this ends a run as diverged, in ndido-sim and onboard (no maneuver of the paper comes near).
 DIVERGENCE_RATE_RAD_S = math.radians(720.0)
 MAX_DURATION_S = 600.0
@@ -54,6 +76,20 @@ class Segment:
     start_s: float
     values: dict[str, float | str]  # channel name -> value in the file's units, or "trim"
     throttle: str | float | None
+
+
+@dataclass(frozen=True)
+class Upset:
+    """A free-flight initial condition away from trim (SI, rad): attitude, body rates and flow angles."""
+
+    roll: float = 0.0
+    pitch: float = 0.0
+    heading: float = 0.0
+    p: float = 0.0
+    q: float = 0.0
+    r: float = 0.0
+    alpha: float = 0.0
+    beta: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -73,10 +109,19 @@ class Scenario:
     segments: tuple[Segment, ...] = field(default_factory=tuple)
     source: str = ""
     sensors: str = "perfect"  # the sensor model ndido-sim flies it with unless told otherwise
+    lift: tuple[str, ...] = ()  # envelope protections lifted for this scenario ([envelope] lift)
+    upset: Upset | None = None  # free flight from an upset instead of the trim
+    course_bound_deg: float = DEFAULT_COURSE_BOUND_DEG
 
     @property
     def mode_code(self) -> int:
         return MODE_NAMES.index(self.mode)
+
+    def envelope_protections(self, protect: int = PROTECT_ALL) -> int:
+        """ENV_PROTECT for this scenario's run: `protect` (the parameter's value) less the lifted protections."""
+        for name in self.lift:
+            protect &= ~PROTECTION_NAMES[name]
+        return protect
 
     @property
     def surface_mask(self) -> int:
@@ -90,6 +135,8 @@ class Scenario:
         the climbing turn: rmse_chi_deg. Speed is left out (its commands are absolute, not excursions).
         """
         angular = [name for name, degrees in CHANNELS[self.mode] if degrees]
+        if not angular:  # recover: its one channel is the speed
+            return "rmse_" + CHANNELS[self.mode][0][0]
         commanded = {
             name: max((abs(v) for s in self.segments if isinstance(v := s.values.get(name), int | float)), default=-1.0)
             for name in angular
@@ -116,6 +163,7 @@ class Scenario:
             "rates": [0.0, 0.0, 0.0],
             "aero-angles": [math.degrees(trim_alpha), 0.0, 0.0],
             "trajectory": [trim_speed, 0.0, 0.0],
+            "recover": [trim_speed],
         }[self.mode]
         current = list(trim_values)
         throttle = trim_thrust
@@ -210,11 +258,15 @@ TOP_LEVEL_KEYS = frozenset(
         "sensors",
         "initial",
         "tracking",
+        "envelope",
         "segment",
     }
 )
-INITIAL_KEYS = frozenset({"speed_m_s", "altitude_m", "alpha_deg"})
-TRACKING_KEYS = frozenset({"error_bound", "error_time_s"})
+UPSET_ANGLE_KEYS = ("roll_deg", "pitch_deg", "heading_deg", "alpha_deg", "beta_deg")
+UPSET_RATE_KEYS = ("p_deg_s", "q_deg_s", "r_deg_s")
+INITIAL_KEYS = frozenset({"speed_m_s", "altitude_m", *UPSET_ANGLE_KEYS, *UPSET_RATE_KEYS})
+TRACKING_KEYS = frozenset({"error_bound", "error_time_s", "course_bound_deg"})
+ENVELOPE_KEYS = frozenset({"lift"})
 
 
 def _known_keys(table: dict, allowed: frozenset, where: str) -> None:
@@ -229,6 +281,45 @@ def _table(data: dict, key: str, allowed: frozenset, source: str) -> dict:
         raise ScenarioError(f"{source}: '{key}' must be a table ([{key}]), got {table!r}")
     _known_keys(table, allowed, f"{source} [{key}]")
     return table
+
+
+def database_range_deg() -> tuple[tuple[float, float], tuple[float, float]]:
+    """The aero database's alpha and beta ranges (deg), from its grid: where an initial condition may start."""
+    grid = load_aero_database().grid
+    ranges = []
+    for first, inverse, count in ((G_ALPHA0, G_ALPHA_INV, G_NALPHA), (G_BETA0, G_BETA_INV, G_NBETA)):
+        lo = float(grid[first])
+        ranges.append((math.degrees(lo), math.degrees(lo + (grid[count] - 1) / grid[inverse])))
+    return ranges[0], ranges[1]
+
+
+def _upset(initial: dict, rig: bool, where: str) -> Upset | None:
+    """The upset of a free-flight [initial] table, or None when it gives only speed and altitude."""
+    given = [k for k in (*UPSET_ANGLE_KEYS, *UPSET_RATE_KEYS) if k in initial]
+    if rig:
+        extra = [k for k in given if k != "alpha_deg"]
+        if extra:
+            raise ScenarioError(f"{where}: {extra} are free-flight initial conditions; the rig takes alpha_deg only")
+        return None
+    if not given:
+        return None
+    (alpha_lo, alpha_hi), (beta_lo, beta_hi) = database_range_deg()
+    alpha = _number(initial, "alpha_deg", where + " (the aero database's range)", 0.0, alpha_lo, alpha_hi)
+    beta = _number(initial, "beta_deg", where + " (the aero database's range)", 0.0, beta_lo, beta_hi)
+    rates = [_number(initial, k, where, 0.0, -UPSET_RATE_LIMIT_DEG_S, UPSET_RATE_LIMIT_DEG_S) for k in UPSET_RATE_KEYS]
+    roll = _number(initial, "roll_deg", where, 0.0, -180.0, 180.0)
+    pitch = _number(initial, "pitch_deg", where, alpha, -90.0, 90.0)
+    heading = _number(initial, "heading_deg", where, 0.0, -360.0, 360.0)
+    return Upset(*map(math.radians, (roll, pitch, heading, *rates, alpha, beta)))
+
+
+def _lift(data: dict, source: str) -> tuple[str, ...]:
+    table = _table(data, "envelope", ENVELOPE_KEYS, source)
+    lift = table.get("lift", [])
+    allowed = tuple(PROTECTION_NAMES)
+    if not isinstance(lift, list) or any(name not in allowed for name in lift):
+        raise ScenarioError(f"{source} [envelope]: 'lift' must be a list of {', '.join(allowed)}; got {lift!r}")
+    return tuple(dict.fromkeys(lift))
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
@@ -256,12 +347,17 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         surfaces=_choice(data, "surfaces", tuple(SURFACE_MASKS), source, default="all"),
         speed_m_s=_number(initial, "speed_m_s", f"{source} [initial]", default=default_speed, lo=1.0, hi=400.0),
         altitude_m=_number(initial, "altitude_m", f"{source} [initial]", default=default_altitude, lo=0.0, hi=20000.0),
-        alpha_deg=_number(initial, "alpha_deg", f"{source} [initial]", default=0.0, lo=-30.0, hi=130.0),
+        alpha_deg=_number(initial, "alpha_deg", f"{source} [initial]", default=0.0, lo=-30.0, hi=130.0) if rig else 0.0,
         error_bound=_number(tracking, "error_bound", f"{source} [tracking]", default=DEFAULT_ERROR_BOUND[mode], lo=0.0),
         error_time_s=_number(tracking, "error_time_s", f"{source} [tracking]", default=2.0, lo=0.0),
         segments=_segments(data, mode, duration, source),
         source=source,
         sensors=_choice(data, "sensors", SENSOR_MODELS, source, default="perfect"),
+        lift=_lift(data, source),
+        upset=_upset(initial, rig, f"{source} [initial]"),
+        course_bound_deg=_number(
+            tracking, "course_bound_deg", f"{source} [tracking]", default=DEFAULT_COURSE_BOUND_DEG, lo=0.0, hi=360.0
+        ),
     )
 
 

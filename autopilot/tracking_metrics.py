@@ -9,24 +9,33 @@ The metrics themselves are in degrees, deg/s or m/s: this is a user-facing edge.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
 import numpy as np
 
+from autopilot.law.recovery import recovered
 from autopilot.scenario import CHANNELS
 
 SETTLING_WINDOW_S = (9.0, 15.0)  # Table 3's settling-phase window
 CHATTER_BAND_HZ = 5.0  # the chattering index is the share of the surface commands' power above this
 
+CHI_SETTLED_RAD = math.radians(2.0)  # chi_settling_time_s: the course within 2 deg of its command
+BANK_STEADY_RAD_S = math.radians(2.0)  # the bank is established once it turns slower than this...
+BANK_STEADY_FOR_S = 1.0  # ...for this long (max_gamma_error_deg)
+
 # Flight-state columns of a record row.
-T_TIME, T_SPEED, T_ALPHA, T_BETA, T_MU, T_GAMMA, T_CHI, T_P, T_Q, T_R, T_PHI, T_THETA, T_PSI, T_ALTITUDE = range(14)
-N_TRUTH = 14
+(T_TIME, T_SPEED, T_ALPHA, T_BETA, T_MU, T_GAMMA, T_CHI, T_P, T_Q, T_R, T_PHI, T_THETA, T_PSI, T_ALTITUDE, T_NZ) = (
+    range(15)
+)
+N_TRUTH = 15  # T_NZ: the normal load factor n = -f_z / g, f the specific force (body FRD)
 # The column of each commanded channel, per mode (in the order of scenario.CHANNELS).
 CHANNEL_COLUMNS = {
     "rates": (T_P, T_Q, T_R),
     "aero-angles": (T_ALPHA, T_BETA, T_MU),
     "trajectory": (T_SPEED, T_GAMMA, T_CHI),
+    "recover": (T_SPEED,),
 }
 WRAPPED_COLUMNS = (T_MU, T_CHI)  # angles whose error is taken on the circle
 
@@ -154,7 +163,89 @@ def tracking_metrics(
         out[f"saturation_{name}"] = float(np.mean(saturated[:, j])) if saturated.size else 0.0
     for j, name in enumerate(surface_names):
         out[f"activity_{name}"] = math.degrees(per_surface[j])
+    out["max_load_factor_g"] = _max(record[:, T_NZ])
+    if mode == "trajectory":
+        out["max_gamma_error_deg"] = math.degrees(max_gamma_error(record, setpoints, period))
+        out["chi_settling_time_s"] = chi_settling_time(record, setpoints, period)
+    if mode == "recover":
+        out["recovery_time_s"], out["altitude_lost_m"] = recovery_figures(record, setpoints)
     return out
+
+
+def _segments(setpoints: np.ndarray, columns: slice = slice(0, 3)) -> list[tuple[int, int]]:
+    """(first, end) period indices of each run of one command in the setpoint `columns` (a command held)."""
+    change = np.flatnonzero(np.any(np.diff(setpoints[:, columns], axis=0) != 0.0, axis=1)) + 1
+    bounds = [0, *change.tolist(), setpoints.shape[0]]
+    return [(a, b) for a, b in itertools.pairwise(bounds) if b > a]
+
+
+def _wrapped(angle: np.ndarray) -> np.ndarray:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def max_gamma_error(record: np.ndarray, setpoints: np.ndarray, period_s: float) -> float:
+    """The largest flight-path error (rad) once the bank is established, over the trajectory record's segments.
+
+    In each segment of one command, the bank is established from the first period after which the wind-axis
+    bank rate stays below BANK_STEADY_RAD_S for BANK_STEADY_FOR_S; from then to the segment's end the error is
+    gamma's distance outside the band between its value at the segment's start and gamma_c. Approaching the
+    command is no error; a flight path that goes the wrong way, or past the command, is (issue 16's reversal
+    climbed to +36 deg with -10 commanded). NaN when no segment has an established bank."""
+    end_of_period = record[1:]
+    steady_rows = max(1, round(BANK_STEADY_FOR_S / period_s)) if period_s > 0.0 else 1
+    errors = []
+    for first, end in _segments(setpoints):
+        mu = end_of_period[first:end, T_MU]
+        turning = np.abs(_wrapped(np.diff(mu, prepend=record[first, T_MU]))) > BANK_STEADY_RAD_S * period_s
+        turning |= ~np.isfinite(mu)
+        # The first index from which `steady_rows` rows in a row are not turning.
+        run = np.convolve(~turning, np.ones(steady_rows), mode="valid") >= steady_rows
+        if not run.any():
+            continue
+        start = int(np.argmax(run))
+        gamma = end_of_period[first + start : end, T_GAMMA]
+        gamma_c, gamma_0 = setpoints[first, 1], record[first, T_GAMMA]
+        lo, hi = min(gamma_c, gamma_0), max(gamma_c, gamma_0)
+        errors.append(_max(np.maximum(np.maximum(gamma - hi, lo - gamma), 0.0)))
+    return _max(np.array(errors))
+
+
+def chi_settling_time(record: np.ndarray, setpoints: np.ndarray, period_s: float) -> float:
+    """The longest time (s) a course command took to bring chi within CHI_SETTLED_RAD for good (until the next
+    course command or the record's end), over the commands that changed the course (the first one if none did);
+    NaN if one never settled."""
+    end_of_period = record[1:]
+    segments = _segments(setpoints, slice(2, 3))
+    turning = segments[1:] or segments
+    worst = 0.0
+    for first, end in turning:
+        error = np.abs(_wrapped(end_of_period[first:end, T_CHI] - setpoints[first, 2]))
+        outside = np.flatnonzero(~(error <= CHI_SETTLED_RAD))  # NaN rows count as not settled
+        if outside.size and outside[-1] == end - first - 1:
+            return math.nan  # still outside at the segment's end
+        worst = max(worst, (outside[-1] + 1) * period_s if outside.size else 0.0)
+    return worst
+
+
+def recovery_figures(record: np.ndarray, setpoints: np.ndarray) -> tuple[float, float]:
+    """(recovery_time_s, altitude_lost_m) of a recover-mode record: the first time the flight is level, steady and
+    at the hold speed (law.recovery.recovered, the test the vehicle enters HOLD on), NaN if never; and the
+    altitude lost from the start to the lowest point before then (to the record's end if never)."""
+    columns = [T_MU, T_GAMMA, T_SPEED, T_P, T_Q, T_R]
+    done = None  # the record row (the end of period k is row k + 1)
+    for k in range(min(setpoints.shape[0], record.shape[0] - 1)):
+        mu, gamma, speed, p, q, r = record[k + 1, columns]
+        if np.all(np.isfinite(record[k + 1, columns])) and recovered(mu, gamma, speed, setpoints[k, 0], p, q, r):
+            done = k + 1
+            break
+    until = record if done is None else record[: done + 1]
+    lost = float(record[0, T_ALTITUDE]) - _min(until[:, T_ALTITUDE])
+    return (math.nan if done is None else float(record[done, T_TIME])), lost
+
+
+def _min(values: np.ndarray) -> float:
+    values = _finite(values)
+    return float(np.min(values)) if values.size else math.nan
 
 
 def _period(time_s: np.ndarray) -> float:

@@ -23,6 +23,7 @@ from autopilot.law.controller import (
     MODE_AERO_ANGLES,
     MODE_NAMES,
     MODE_RATES,
+    MODE_RECOVER,
     MODE_TRAJECTORY,
     N_CSTATE,
     N_TELEMETRY,
@@ -69,6 +70,7 @@ def _case(mode: int, law: str, batches: int, calls: int) -> dict:
         MODE_RATES: np.array([0.0, 0.2, 0.0, trim.thrust_n]),
         MODE_AERO_ANGLES: np.array([trim.alpha_rad + 0.05, 0.0, 0.1, trim.thrust_n]),
         MODE_TRAJECTORY: np.array([200.0, 0.05, 0.1, 0.0]),
+        MODE_RECOVER: np.array([200.0, 0.0, 0.0, 0.0]),
     }[mode]
     cstate = np.zeros(N_CSTATE)
     initial_state(trim.surfaces_rad, trim.thrust_n, sensors, params, P, cstate)
@@ -105,7 +107,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     cases = [
         _case(mode, law, args.batches, args.calls)
-        for mode in (MODE_RATES, MODE_AERO_ANGLES, MODE_TRAJECTORY)
+        for mode in (MODE_RATES, MODE_AERO_ANGLES, MODE_TRAJECTORY, MODE_RECOVER)
         for law in LAW_NAMES
     ]
     if args.json:

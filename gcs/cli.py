@@ -47,7 +47,7 @@ from sitl_plant.aircraft.vehicle import load_vehicle
 PROG = "ndido-gcs"
 EXIT_OK, EXIT_NOT_COMPLETED, EXIT_USAGE, EXIT_UNREACHABLE, EXIT_REFUSED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 HEARTBEAT_TIMEOUT_S = 10.0
-SETTABLE_MODES = ("hold", "rates", "aero-angles", "trajectory")  # maneuver and failsafe are entered, not set
+SETTABLE_MODES = ("hold", "rates", "aero-angles", "trajectory", "recover")  # maneuver and failsafe are entered
 MODE_CODES = {name: code for code, name in MODE_NAMES.items() if name in SETTABLE_MODES}
 LAW_CODES = {name: code for code, name in LAW_NAMES.items()}
 FORCE_DISARM_MAGIC = 21196
@@ -241,6 +241,11 @@ def cmd_mode(args: argparse.Namespace, session: Session) -> int:
     return EXIT_OK
 
 
+def cmd_recover(args: argparse.Namespace, session: Session) -> int:
+    args.name = "recover"
+    return cmd_mode(args, session)
+
+
 def cmd_law(args: argparse.Namespace, session: Session) -> int:
     session.connect().command(mavlink.MAV_CMD_NDIDO_SET_LAW, LAW_CODES[args.name])
     log(f"law {args.name}")
@@ -385,6 +390,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("mode", help="set the flight mode")
     s.add_argument("name", choices=tuple(MODE_CODES))
     s.set_defaults(func=cmd_mode)
+    s = sub.add_parser(
+        "recover",
+        help="upset recovery: unload and roll wings level the shorter way, pull the nose to the horizon within the "
+        "load-factor limit, recover the trim speed, then HOLD (the same as 'mode recover')",
+    )
+    s.set_defaults(func=cmd_recover)
     s = sub.add_parser("law", help="set the control law")
     s.add_argument("name", choices=tuple(LAW_CODES))
     s.set_defaults(func=cmd_law)

@@ -26,10 +26,12 @@ from autopilot.scenario import Scenario
 from autopilot.tracking_metrics import (
     N_TRUTH,
     T_ALPHA,
+    T_ALTITUDE,
     T_BETA,
     T_CHI,
     T_GAMMA,
     T_MU,
+    T_NZ,
     T_P,
     T_Q,
     T_R,
@@ -53,6 +55,8 @@ _FIELDS = (
     (T_Q, "q"),
     (T_R, "r"),
     (T_THETA, "pitch"),
+    (T_ALTITUDE, "altitude"),
+    (T_NZ, "load_factor"),
 )
 
 

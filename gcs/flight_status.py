@@ -20,6 +20,12 @@ from mavlink_bridge.identities import AUTOPILOT_COMPONENT, AUTOPILOT_SYSTEM
 from sitl_plant.aircraft.vehicle import GRAVITY_M_S2
 
 FAILSAFE_MODE = next(code for code, name in MODE_NAMES.items() if name == "failsafe")
+ENVELOPE_FLAGS = (  # NDIDO_SATURATION_FLAGS' envelope bits, named as scenario files lift them
+    (mavlink.NDIDO_SATURATION_ENVELOPE_ALPHA, "alpha"),
+    (mavlink.NDIDO_SATURATION_ENVELOPE_LOAD_FACTOR, "load-factor"),
+    (mavlink.NDIDO_SATURATION_ENVELOPE_BANK, "bank"),
+    (mavlink.NDIDO_SATURATION_ENVELOPE_SPEED, "speed"),
+)
 
 
 @dataclass
@@ -38,6 +44,7 @@ class FlightStatus:
     chi_deg: float = math.nan
     altitude_m: float = math.nan
     load_factor_g: float = math.nan
+    envelope_cuts: tuple[str, ...] = ()  # the protections cutting the command now (NDIDO_OBSERVER.saturation)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -65,6 +72,7 @@ def _heartbeat(s: FlightStatus, msg: Any) -> None:
 
 def _observer(s: FlightStatus, msg: Any) -> None:
     s.law = LAW_NAMES.get(msg.law, str(msg.law))
+    s.envelope_cuts = tuple(name for bit, name in ENVELOPE_FLAGS if msg.saturation & bit)
 
 
 def _flight_state(s: FlightStatus, msg: Any) -> None:
@@ -96,7 +104,8 @@ def _figure(value: float, spec: str, unit: str) -> str:
 
 
 def status_line(s: FlightStatus) -> str:
-    """One terminal line: mode, law, the flow and flight-path angles, speed, altitude, load factor, failsafe."""
+    """One terminal line: mode, law, the flow and flight-path angles, speed, altitude, load factor, the envelope
+    protections cutting the command, failsafe."""
     return " | ".join(
         (
             f"{s.mode}{'' if s.armed else ' (disarmed)'}",
@@ -107,6 +116,7 @@ def status_line(s: FlightStatus) -> str:
             f"chi {_figure(s.chi_deg, '6.1f', ' deg')}",
             f"h {_figure(s.altitude_m, '6.0f', ' m')}",
             f"n {_figure(s.load_factor_g, '4.2f', ' g')}",
+            "cut: " + ", ".join(s.envelope_cuts) if s.envelope_cuts else "in envelope",
             "FAILSAFE" if s.failsafe else "no failsafe",
         )
     )

@@ -6,6 +6,12 @@ integrate the plant with RK4 for ``steps_per_control`` steps holding the
 actuator command (zero-order hold). Divergence (a non-finite state, |rate| above
 the bound, ground impact, or the tracking error bound exceeded for longer than
 its allowed time) ends the run early with a reason code.
+
+The trajectory mode's tracking error is measured against what the vehicle can do
+(docs/control-laws.md, "Tracking bounds from physics"): the speed against a reference
+that moves toward the command no faster than the thrust range allows at the flight
+condition, the course against the course-to-go a turn at the bank limit leaves. A
+slow but honest acceleration, or a 180 deg turn, is not a divergence.
 """
 
 from __future__ import annotations
@@ -23,14 +29,18 @@ from autopilot.law.controller import (
     N_WORK_ROWS,
     controller_step,
 )
+from autopilot.law.middle_loop import wrap
+from autopilot.law.onboard_model import flight_path_angles
 from sitl_plant.aircraft import vehicle as vp
 from sitl_plant.models.equations_of_motion import (
     N_COMMAND,
     N_STATE,
     X_POS,
+    X_QUAT,
     X_RATE,
     X_SURF,
     X_THRUST,
+    X_VEL,
     actuator_derivatives,
     air_data,
     state_derivative,
@@ -53,14 +63,49 @@ DIVERGENCE_REASONS = {
 
 # Limits vector.
 LIM_RATE = 0  # |p|, |q|, |r| bound (rad/s)
-LIM_TRACKING = 1  # tracking error bound (rad/s, rad or m/s: the mode's units)
+LIM_TRACKING = 1  # tracking error bound (rad/s, rad or, trajectory, a fraction of the commanded speed)
 LIM_TRACKING_TIME = 2  # longest time above it (s)
-N_LIMITS = 3
+LIM_COURSE = 3  # trajectory: course error bound beyond the bank limit's reach (rad)
+LIM_TURN_ACCEL = 4  # trajectory: the lateral acceleration the bank and load-factor limits allow (m/s^2)
+N_LIMITS = 5
+
+# Reach vector: what the vehicle could have done so far (trajectory mode).
+R_SPEED = 0  # the reachable speed (m/s)
+R_COURSE_TO_GO = 1  # the course change a turn at the bank limit has left (rad)
+R_COURSE_C = 2  # the course command it is for (rad)
+N_REACH = 3
 
 
 @numba.njit(cache=True, error_model="numpy")
-def tracking_error(mode, x, setpoint, env, P):
-    """The largest tracking error of the commanded channels (rad/s, rad, or m/s and rad)."""
+def speed_rate_range(x, xdot, P):
+    """(slowest, fastest) dV/dt (m/s^2) the thrust range gives at this state: the present dV/dt (xdot's, body-frame
+    velocity derivatives, whose norm's rate is V_dot) with the thrust moved to its minimum or maximum along the
+    velocity (T cos(alpha) cos(beta) / m, cos(alpha) cos(beta) = u / V)."""
+    u, v, w = x[X_VEL], x[X_VEL + 1], x[X_VEL + 2]
+    speed = max(math.sqrt(u * u + v * v + w * w), 1.0)
+    v_dot = (u * xdot[X_VEL] + v * xdot[X_VEL + 1] + w * xdot[X_VEL + 2]) / speed
+    along = u / speed / P[vp.P_MASS]
+    thrust = x[X_THRUST]
+    return v_dot + (P[vp.P_THRUST_MIN] - thrust) * along, v_dot + (P[vp.P_THRUST_MAX] - thrust) * along
+
+
+@numba.njit(cache=True, error_model="numpy")
+def advance_reach(reach, setpoint, speed, chi, rate_range, turn_accel, period):
+    """Move the reachable speed toward V_c within the thrust's rate range, and the course-to-go down at the
+    turn rate the bank limit allows (a_lat / V); a new course command starts from the course flown."""
+    slowest, fastest = rate_range
+    reach[R_SPEED] += min(max(setpoint[0] - reach[R_SPEED], slowest * period), fastest * period)
+    if setpoint[2] != reach[R_COURSE_C]:
+        reach[R_COURSE_C] = setpoint[2]
+        reach[R_COURSE_TO_GO] = abs(wrap(setpoint[2] - chi))
+    reach[R_COURSE_TO_GO] = max(reach[R_COURSE_TO_GO] - turn_accel / max(speed, 1.0) * period, 0.0)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def tracking_error(mode, x, setpoint, env, P, reach, limits):
+    """The tracking error of the commanded channels, against the mode's bound (LIM_TRACKING): rad/s, rad, or for
+    the trajectory mode the larger of the speed's and the course's excess over what was reachable, each as a
+    fraction of its bound times LIM_TRACKING (so one bound compares both)."""
     if mode == MODE_RATES:
         err = 0.0
         for k in range(3):
@@ -70,7 +115,10 @@ def tracking_error(mode, x, setpoint, env, P):
     if mode == MODE_AERO_ANGLES:
         return max(abs(alpha - setpoint[0]), abs(beta - setpoint[1]))
     if mode == MODE_TRAJECTORY:
-        return abs(speed - setpoint[0]) / max(setpoint[0], 1.0)
+        speed_error = abs(speed - reach[R_SPEED]) / max(setpoint[0], 1.0)
+        _, chi, _ = flight_path_angles(x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3], alpha, beta)
+        course_excess = abs(wrap(setpoint[2] - chi)) - reach[R_COURSE_TO_GO]
+        return max(speed_error, course_excess / limits[LIM_COURSE] * limits[LIM_TRACKING])
     return 0.0
 
 
@@ -118,9 +166,17 @@ def fly(
     over_bound = 0.0
     period = dt * steps_per_control
     rig = plant_P[vp.P_RIG] > 0.5
+    reach = np.zeros(N_REACH)
+    reach[R_SPEED] = air_data(x, environment[0], plant_P)[0]
+    reach[R_COURSE_C] = math.nan  # the first command starts the course-to-go
     log_state[0, :] = x
     for k in range(n):
         state_derivative(x, previous, environment[k], plant_P, tables, xdot, coeffs)
+        if mode == MODE_TRAJECTORY:
+            speed, alpha, beta, _ = air_data(x, environment[k], plant_P)
+            _, chi, _ = flight_path_angles(x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3], alpha, beta)
+            rate_range = speed_rate_range(x, xdot, plant_P)
+            advance_reach(reach, setpoints[k], speed, chi, rate_range, limits[LIM_TURN_ACCEL], period)
         measure(x, xdot, environment[k], plant_P, sensor_spec, noise[k], bias, sensors)
         controller_step(mode, setpoints[k], sensors, cstate, params, model_P, tables, work, command, telemetry)
         log_sensors[k, :] = sensors
@@ -148,7 +204,7 @@ def fly(
                 return k + 1, DIVERGED_RATE
         if not rig and x[X_POS + 2] > 0.0:
             return k + 1, DIVERGED_GROUND
-        if tracking_error(mode, x, setpoints[k], environment[k], plant_P) > limits[LIM_TRACKING]:
+        if tracking_error(mode, x, setpoints[k], environment[k], plant_P, reach, limits) > limits[LIM_TRACKING]:
             over_bound += period
             if over_bound > limits[LIM_TRACKING_TIME]:
                 return k + 1, DIVERGED_TRACKING

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.scenario import load_scenario
+from ndido_sim import trajectory_campaign
 from ndido_sim.errors import UsageError
 from ndido_sim.plant_options import DESIGN_PLANT, TRUTH_PLANT, PlantChoice
 from ndido_sim.run import T_P, T_Q, T_TIME, RunResult, metrics, run_scenario
@@ -61,6 +62,8 @@ class Settings:
     monte_carlo_runs: int
     attribution_runs: int
     law_monte_carlo_runs: int  # per law and plant in the seven-law study
+    upset_runs: int  # per law, issue 16's upset campaign
+    trajectory_start_speeds: tuple[float, ...]  # issue 16's trajectory steps
     seed: int = 2026
 
     extended_step: float = 0.1
@@ -77,6 +80,8 @@ class Settings:
                 monte_carlo_runs=4,
                 attribution_runs=2,
                 law_monte_carlo_runs=2,
+                upset_runs=4,
+                trajectory_start_speeds=(200.0,),
                 extended_step=0.5,
                 extended_stop=1.0,
             )
@@ -88,6 +93,8 @@ class Settings:
             monte_carlo_runs=500,
             attribution_runs=100,
             law_monte_carlo_runs=200,
+            upset_runs=trajectory_campaign.UPSET_RUNS,
+            trajectory_start_speeds=trajectory_campaign.START_SPEEDS_M_S,
         )
 
 
@@ -615,6 +622,19 @@ check (the max-beta column).
     return summaries
 
 
+# --- Beyond the paper: trajectory steps and upsets (issue 16) ------------------------------------------------
+
+
+def trajectory_section(report: Report, settings: Settings) -> None:
+    steps = trajectory_campaign.trajectory_steps(progress=False, start_speeds=settings.trajectory_start_speeds)
+    upsets = trajectory_campaign.upsets(runs=settings.upset_runs, seed=0, progress=False)
+    report.figures["trajectory_steps"] = {law: s for law, s in steps["laws"].items()}
+    report.figures["upsets"] = {law: s for law, s in upsets["laws"].items()}
+    report.add(
+        "Beyond the paper: trajectory steps and upset recovery", trajectory_campaign.report_section(steps, upsets)
+    )
+
+
 # --- Beyond the paper: seven laws ------------------------------------------------------------------------------
 
 
@@ -690,6 +710,7 @@ def reproduce(out: Path, quick: bool = False, executor: Executor | None = None) 
         ("aero-moment sweeps", lambda: aero_moment_section(report, settings)),
         ("Table 3 sweeps", lambda: table_3_section(report, settings)),
         ("attribution", lambda: attribution_section(report, settings, executor)),
+        ("trajectory steps and upsets", lambda: trajectory_section(report, settings)),
         ("seven laws", lambda: seven_laws_section(report, out, settings, executor)),
     )
     for i, (name, step) in enumerate(steps, 1):
@@ -707,8 +728,8 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
         help="regenerate the paper comparison report (docs/results)",
         description=(
             "Fly every study we can set beside the paper's, on the design and the truth plant, then the seven "
-            "laws beyond it (Section 6's sentences judged), and write OUT/README.md with its figures (5-12 minutes "
-            "on 2 cores; --quick checks the pipeline)."
+            "laws beyond it (Section 6's sentences judged) and issue 16's trajectory steps and upsets, and write "
+            "OUT/README.md with its figures (8-15 minutes on 2 cores; --quick checks the pipeline)."
         ),
     )
     parser.add_argument("--out", default="docs/results", help="output folder (default docs/results)")

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -22,6 +23,7 @@ from autopilot.tracking_metrics import (  # noqa: F401  (the truth columns, re-e
     T_CHI,
     T_GAMMA,
     T_MU,
+    T_NZ,
     T_P,
     T_PHI,
     T_PSI,
@@ -34,21 +36,36 @@ from autopilot.tracking_metrics import (  # noqa: F401  (the truth columns, re-e
 )
 from ndido_sim.closed_loop import (
     DIVERGENCE_REASONS,
+    LIM_COURSE,
     LIM_RATE,
     LIM_TRACKING,
     LIM_TRACKING_TIME,
+    LIM_TURN_ACCEL,
     N_LIMITS,
     fly,
 )
 from sitl_plant.aero.aero_database import load_aero_database
 from sitl_plant.aircraft import vehicle as vp
 from sitl_plant.aircraft.truth import DEFAULT_PLANT
+from sitl_plant.aircraft.vehicle import load_vehicle
 from sitl_plant.environment.turbulence import tunnel_unsteadiness
-from sitl_plant.models.equations_of_motion import E_WIND, N_COMMAND, N_ENV, N_STATE, X_QUAT, X_RATE, air_data
+from sitl_plant.models.equations_of_motion import (
+    E_WIND,
+    N_COMMAND,
+    N_ENV,
+    N_STATE,
+    X_QUAT,
+    X_RATE,
+    X_SURF,
+    X_THRUST,
+    X_VEL,
+    air_data,
+    state_derivative,
+)
 from sitl_plant.models.integrator import DEFAULT_STEP_S, period_schedule
 from sitl_plant.models.kinematics import euler_from_quaternion
 from sitl_plant.sensors import N_BIAS, N_NOISE, N_SENSORS, SensorSpec, draw_sensor_noise, draw_turn_on_bias, measure
-from sitl_plant.trim import Trim, derivative, trim_condition
+from sitl_plant.trim import Trim, derivative, trim_condition, upset_state
 
 
 @dataclass
@@ -83,11 +100,16 @@ class RunResult:
 
 
 @numba.njit(cache=True, error_model="numpy")
-def truth_channels(states, environment, P, out):
-    """Airspeed, flow and flight-path angles, rates, Euler attitude and altitude of each logged state."""
+def truth_channels(states, environment, P, tables, out):
+    """Airspeed, flow and flight-path angles, rates, Euler attitude, altitude and load factor of each logged state.
+
+    The load factor is n = -f_z / g, f_z = w_dot + p v - q u - g R_33 the specific force along body z: the
+    forces depend on the state's own surface positions and thrust, so the state alone gives it."""
+    xdot, coeffs, command = np.zeros(N_STATE), np.zeros(6), np.zeros(N_COMMAND)
     for k in range(out.shape[0]):
         x = states[k]
-        speed, alpha, beta, _ = air_data(x, environment[min(k, environment.shape[0] - 1)], P)
+        env = environment[min(k, environment.shape[0] - 1)]
+        speed, alpha, beta, _ = air_data(x, env, P)
         q0, q1, q2, q3 = x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3]
         gamma, chi, mu = flight_path_angles(q0, q1, q2, q3, alpha, beta)
         phi, theta, psi = euler_from_quaternion(q0, q1, q2, q3)
@@ -97,11 +119,28 @@ def truth_channels(states, environment, P, out):
         row[T_P], row[T_Q], row[T_R] = x[X_RATE], x[X_RATE + 1], x[X_RATE + 2]
         row[T_PHI], row[T_THETA], row[T_PSI] = phi, theta, psi
         row[T_ALTITUDE] = -x[2]
+        command[:] = x[X_SURF : X_THRUST + 1]
+        state_derivative(x, command, env, P, tables, xdot, coeffs)
+        u, v = x[X_VEL], x[X_VEL + 1]
+        r33 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3  # the body-to-NED DCM's (3, 3) element
+        g = P[vp.P_GRAVITY]
+        row[T_NZ] = -(xdot[X_VEL + 2] + x[X_RATE] * v - x[X_RATE + 1] * u - g * r33) / g
 
 
 def trim_for(scenario: Scenario) -> Trim:
-    """The scenario's initial condition (cached: sweeps and campaigns fly the same trim many times)."""
-    return trim_condition(scenario.vehicle, scenario.rig, scenario.speed_m_s, scenario.altitude_m, scenario.alpha_deg)
+    """The scenario's initial condition: its trim (cached: sweeps and campaigns fly the same trim many times),
+    or for an upset the trim at the vehicle's default speed (its "trim" values and hold speed) with the
+    upset's state (sitl_plant.trim.upset_state)."""
+    upset = scenario.upset
+    if upset is None:
+        return trim_condition(
+            scenario.vehicle, scenario.rig, scenario.speed_m_s, scenario.altitude_m, scenario.alpha_deg
+        )
+    default_speed, _ = load_vehicle(scenario.vehicle).default_condition
+    trim = trim_condition(scenario.vehicle, False, default_speed, scenario.altitude_m, 0.0)
+    attitude, rates = (upset.roll, upset.pitch, upset.heading), (upset.p, upset.q, upset.r)
+    state = upset_state(trim, scenario.speed_m_s, scenario.altitude_m, attitude, rates, upset.alpha, upset.beta)
+    return replace(trim, state=state)
 
 
 @dataclass
@@ -164,7 +203,7 @@ class Flight:
         wall = time.perf_counter() - start
         states = logs[0][: periods + 1]
         truth = np.zeros((periods + 1, N_TRUTH))
-        truth_channels(states, self.environment, self.plant_parameters, truth)
+        truth_channels(states, self.environment, self.plant_parameters, load_aero_database().as_tuple(), truth)
         truth[:, T_TIME] = np.arange(periods + 1) * CONTROL_PERIOD_S
         return RunResult(
             self.scenario,
@@ -206,6 +245,7 @@ def prepare_flight(
     params = (parameters or ParameterSet()).copy()
     params.set("CTRL_LAW", law_code(law))
     params.set("ALLOC_MASK", scenario.surface_mask)
+    params.set("ENV_PROTECT", scenario.envelope_protections(int(params.get("ENV_PROTECT"))))
     trim = trim_for(scenario)
     nominal = trim.vehicle
     flown = nominal.perturbed(
@@ -237,6 +277,8 @@ def prepare_flight(
     limits[LIM_RATE] = DIVERGENCE_RATE_RAD_S
     limits[LIM_TRACKING] = scenario.error_bound_si()
     limits[LIM_TRACKING_TIME] = scenario.error_time_s
+    limits[LIM_COURSE] = math.radians(scenario.course_bound_deg)
+    limits[LIM_TURN_ACCEL] = turn_acceleration(params, model_P[vp.P_GRAVITY])
     steps = round(CONTROL_PERIOD_S / step_s)
     dt = CONTROL_PERIOD_S / steps
     delay, latch = period_schedule(plant_P, dt, steps)
@@ -261,6 +303,13 @@ def prepare_flight(
         delay,
         latch,
     )
+
+
+def turn_acceleration(params: ParameterSet, gravity: float) -> float:
+    """The lateral acceleration (m/s^2) the envelope allows a level turn: g tan(mu_max), or g sqrt(nz_max^2 - 1)
+    when the load factor binds first; the course can change no faster than this over V."""
+    nz = params.get("ENV_NZ_MAX")
+    return gravity * min(math.tan(params.get("ENV_MU_MAX")), math.sqrt(max(nz * nz - 1.0, 0.0)))
 
 
 def run_scenario(scenario: Scenario, law: str = "ndi-do", **options) -> RunResult:

@@ -53,6 +53,7 @@ from autopilot.law.controller import CONTROL_PERIOD_S
 from autopilot.law.parameters import LAW_NAMES, TABLE, ParameterSet
 from autopilot.scenario import CHANNELS, Scenario, load_scenario
 from ndido_process.cli_arguments import finite_number
+from ndido_sim import trajectory_campaign
 from ndido_sim.errors import UsageError
 from ndido_sim.plant_options import TRUTH_PLANT, PlantChoice, add_plant_arguments, plant_choice
 from ndido_sim.run import (
@@ -639,8 +640,11 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
 
     sweep = subparsers.add_parser(
         "sweep",
-        help="robustness sweeps: aerodynamic-moment margin, mass/inertia, INDI filter",
-        description="Robustness sweeps of the paper's Sections 4.2 and 6, one in-process flight per point.",
+        help="robustness sweeps: aerodynamic-moment margin, mass/inertia, INDI filter, trajectory steps, upsets",
+        description=(
+            "Robustness sweeps of the paper's Sections 4.2 and 6, and issue 16's trajectory steps and upsets, one "
+            "in-process flight per point."
+        ),
     )
     kinds = sweep.add_subparsers(dest="sweep", required=True, metavar="SWEEP")
     laws = f"one of: {', '.join(LAW_NAMES)}"
@@ -674,4 +678,5 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     _common(indi, "rig-aoa-pulse", None)
     indi.add_argument("--taus", type=_taus, help="comma-separated time constants, s")
     indi.set_defaults(handler=run_indi_filter)
+    trajectory_campaign.add_parsers(kinds)
     return sweep

@@ -211,3 +211,27 @@ def trim_condition(vehicle_name: str, rig: bool, speed: float, altitude: float, 
     if rig:
         return trim_rig(vehicle, math.radians(alpha_deg))
     return trim_level_flight(vehicle, speed, altitude)
+
+
+def upset_state(
+    trim: Trim,
+    speed: float,
+    altitude: float,
+    attitude: tuple[float, float, float],
+    rates: tuple[float, float, float],
+    alpha: float,
+    beta: float,
+) -> np.ndarray:
+    """A free-flight state away from trim, for upset recovery: `trim`'s surfaces and thrust, at `speed` (m/s) and
+    `altitude` (m), with attitude (roll, pitch, heading), body rates (p, q, r) and flow angles alpha, beta (rad),
+    in still air. The body velocity is V (cos a cos b, sin b, sin a cos b) (FRD); the truth effects' states
+    are settled to the condition (settle_truth_states), so the first sample is the state's own."""
+    x = build_state(alpha, speed, altitude, trim.surfaces_rad, trim.thrust_n)
+    x[X_VEL : X_VEL + 3] = (
+        speed * math.cos(alpha) * math.cos(beta),
+        speed * math.sin(beta),
+        speed * math.sin(alpha) * math.cos(beta),
+    )
+    x[X_QUAT : X_QUAT + 4] = quaternion_from_euler(*attitude)
+    x[X_RATE : X_RATE + 3] = rates
+    return settle_truth_states(x, trim.vehicle.parameters(), load_aero_database().as_tuple(), ENV0)

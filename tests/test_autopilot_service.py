@@ -91,6 +91,10 @@ duration_s = 3.0
 speed_m_s = 200.0
 altitude_m = 3000.0
 
+# 10 deg/s at 200 m/s is a 4.6 g pull, past the 4 g protection on purpose: lifted for the maneuver only.
+[envelope]
+lift = ["load-factor"]
+
 [[segment]]
 start_s = 0.0
 q_deg_s = 0.0
@@ -773,6 +777,74 @@ def test_setpoints_switch_modes_and_refusals_change_nothing(sitl: Sitl) -> None:
     assert hb is not None and hb.custom_mode == HOLD
 
 
+RECOVER = mavlink.NDIDO_CUSTOM_MODE_RECOVER
+RECOVERY_BUDGET_S = 90.0  # the upset campaign's flight time (ndido_sim.trajectory_campaign.UPSET_DURATION_S)
+
+
+def test_an_alpha_command_past_the_load_factor_limit_is_cut_said_once_and_recover_ends_in_hold(sitl: Sitl) -> None:
+    """Issue 16: aero-angles alpha 20 deg at 200 m/s would pull about 8 g; it is flown at ENV_NZ_MAX, a STATUSTEXT
+    says so once, NDIDO_OBSERVER carries the flag; a limit out of range is refused; RECOVER ends in HOLD."""
+    from ndido_sim.trajectory_campaign import UPSET_DURATION_S
+
+    assert UPSET_DURATION_S == RECOVERY_BUDGET_S
+    gcs = sitl.gcs
+    gcs.drain()
+    gcs.statustexts.clear()
+    gcs.link.mav.ndido_aero_angle_target_send(0, 1, 1, math.radians(20.0), 0.0, 0.0, math.nan)
+    said = gcs.wait_statustext("envelope: command cut to the load-factor limit 4.0 g")
+    assert said is not None, gcs.statustexts
+    cut = mavlink.NDIDO_SATURATION_ENVELOPE_LOAD_FACTOR
+    flagged = gcs.wait_for(lambda m: m.get_type() == "NDIDO_OBSERVER" and m.saturation & cut, 3.0)
+    assert flagged is not None
+    state = gcs.wait_for(_is("NDIDO_FLIGHT_STATE"), 3.0)
+    assert state is not None and state.alpha < math.radians(12.0)  # flown at the cut, not at 20 deg
+    assert sum("envelope:" in t for t in gcs.statustexts) == 1  # once for the target
+    refused = _param_set(gcs, "ENV_NZ_MAX", 20.0)  # range 1..9 g
+    assert refused is not None and refused.param_value == pytest.approx(4.0)
+    assert gcs.wait_statustext("ENV_NZ_MAX = 20 is outside its range") is not None
+    before = gcs.wait_for(_is("NDIDO_FLIGHT_STATE"), 3.0)
+    assert before is not None
+    gcs.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, RECOVER)
+    assert gcs.ack(mavlink.MAV_CMD_DO_SET_MODE).result == mavlink.MAV_RESULT_ACCEPTED
+    # The wall-clock wait only has to outlast the simulated budget at the slowest pace a loaded machine flies
+    # (lockstep: the plant is the clock); the budget itself is checked in simulated time below.
+    assert gcs.wait_statustext("recovered: HOLD", timeout=10 * RECOVERY_BUDGET_S) is not None  # said in RECOVER only
+    trim = mavlink.NDIDO_SETPOINT_KIND_AERO_ANGLES
+    held = gcs.wait_for(lambda m: m.get_type() == "NDIDO_FLIGHT_STATE" and m.setpoint_kind == trim, 3.0)
+    assert held is not None
+    assert (held.time_usec - before.time_usec) * 1e-6 <= RECOVERY_BUDGET_S
+    assert _mode(gcs) == HOLD
+
+
+def test_recover_from_inverted_slow_and_nose_60_down_over_mavlink_ends_in_hold(tmp_path: Path) -> None:
+    """Issue 16's test: the plant is put into the upset (inverted, 60 m/s, nose 60 deg down) under a flying
+    autopilot, as an upset happens; `mode recover` levels it and the vehicle enters HOLD by itself."""
+    from dataclasses import replace
+
+    from sitl_plant.trim import upset_state
+
+    rig = Sitl(tmp_path, "--log-dir", str(tmp_path / "logs"))
+    try:
+        gcs, plant = rig.gcs, rig.plant
+        trim = plant.trim
+        upset = upset_state(trim, 60.0, 3000.0, (math.pi, math.radians(-60.0), 0.0), (0.0, 0.0, 0.0), 0.1, 0.0)
+        plant._reset_state(replace(trim, state=upset))
+        gcs.drain()
+        gcs.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, RECOVER)
+        assert gcs.ack(mavlink.MAV_CMD_DO_SET_MODE).result == mavlink.MAV_RESULT_ACCEPTED
+        # Wall-clock bound: the simulated budget at a tenth of the plant's pace (a loaded machine); the budget
+        # itself is checked in simulated time, from the plant's own record.
+        assert gcs.wait_statustext("recovered: HOLD", timeout=10 * RECOVERY_BUDGET_S / 4.0) is not None
+        assert _mode(gcs) == HOLD
+        states, _ = plant.history()
+        assert (len(states) - 1) * 0.01 <= RECOVERY_BUDGET_S
+        speed, _, _ = plant.truth()
+        assert speed > 0.9 * trim.speed_m_s  # the hold speed recovered
+    finally:
+        rc, _ = rig.stop()
+    assert rc == 0
+
+
 # --- maneuvers ---------------------------------------------------------------------------------
 
 
@@ -830,6 +902,9 @@ def test_maneuver_upload_refusals(sitl: Sitl) -> None:
     bad = Q_DOUBLET.replace("q_deg_s = 10.0", "q_deg_s = 500.0")
     assert gcs.upload(bad, 51)[-1] == mavlink.NDIDO_UPLOAD_RESULT_REJECTED
     assert gcs.wait_statustext("outside the envelope") is not None
+    upset = Q_DOUBLET.replace("altitude_m = 3000.0", "altitude_m = 3000.0\nroll_deg = 180.0")
+    assert gcs.upload(upset, 54)[-1] == mavlink.NDIDO_UPLOAD_RESULT_REJECTED  # the reset cannot carry a state
+    assert gcs.wait_statustext("flies in ndido-sim only") is not None
     gcs.link.mav.ndido_maneuver_upload_send(1, 1, 52, 0, 401, 0, b"big", 200, [32] * 200)
     ack = gcs.wait_for(_is("NDIDO_MANEUVER_UPLOAD_ACK"), 3.0)
     assert ack is not None and ack.result == mavlink.NDIDO_UPLOAD_RESULT_REJECTED

@@ -15,7 +15,8 @@ import pytest
 from autopilot.law.controller import SP_THRUST, TL_D_HAT
 from autopilot.law.parameters import LAW_NAMES, ParameterSet
 from autopilot.scenario import MAX_SEGMENTS, ScenarioError, load_scenario, parse_scenario, shipped_scenarios
-from ndido_sim.run import SETTLING_WINDOW_S, T_ALPHA, T_Q, T_TIME, RunResult, metrics, run_scenario
+from ndido_sim.run import SETTLING_WINDOW_S, T_ALPHA, T_Q, T_SPEED, T_TIME, RunResult, metrics, run_scenario
+from ndido_sim.trajectory_campaign import course_reversed
 from sitl_plant.perturbations import disturbance_torque, environment_schedule
 
 LAWS = LAW_NAMES
@@ -29,7 +30,7 @@ def shipped_run(name: str, law: str, aero_moment_delta: float = 0.0) -> RunResul
     return run_scenario(load_scenario(name), law, aero_moment_delta=aero_moment_delta, plant="design")
 
 
-def test_all_six_scenarios_are_shipped():
+def test_all_seven_scenarios_are_shipped():
     assert set(shipped_scenarios()) == {
         "aoa-pulse",
         "climbing-turn",
@@ -37,7 +38,13 @@ def test_all_six_scenarios_are_shipped():
         "rig-aoa-pulse",
         "split-s",
         "tunnel-aoa-pulse",
+        "upset-inverted-dive",
     }
+
+
+# Metrics that are NaN by definition when the flight never got there: a course that never settled, a bank never
+# established, an upset never recovered (tracking_metrics says so); the other figures of a flight are finite.
+NOT_REACHED_IS_NAN = ("chi_settling_time_s", "max_gamma_error_deg", "recovery_time_s")
 
 
 # The tunnel test's inner-elevon-only pulse departs in yaw on our airframe; its failure rate is a Monte Carlo's
@@ -69,6 +76,8 @@ def test_every_law_flies_every_scenario_to_finite_metrics(name, law):
     for key, value in m.items():
         if (key == "settling_rmse_alpha_deg" and not reached_window) or key == "noise_sensitivity":
             assert math.isnan(value), f"{key}: NaN expected"
+        elif key in NOT_REACHED_IS_NAN:  # the paper's law gets there on every shipped scenario
+            assert math.isfinite(value) or law != "ndi-do", f"{name}/{law}: {key} = {value}"
         else:
             assert math.isfinite(value), f"{name}/{law}: {key} = {value}"
     for key in (k for k in m if k.startswith("saturation_")):
@@ -343,7 +352,7 @@ duration_s = 60.0
 speed_m_s = 200.0
 altitude_m = 3000.0
 [tracking]
-error_bound = 1.0    # the speed falls at the rate idle thrust allows, slower than 30% in 2 s (no divergence)
+error_bound = 0.3    # of the speed the thrust could have reached (closed_loop: the bounds are physical)
 error_time_s = 2.0
 [[segment]]
 start_s = 0.0
@@ -365,7 +374,7 @@ def test_a_course_reversal_keeps_its_flight_path_and_turns_one_way(plant):
     result = run_scenario(parse_scenario(COURSE_REVERSAL, source="reversal.toml"), "ndi-do", plant=plant)
     assert not result.diverged, result.divergence_reason
     t, mu = result.truth[:, T_TIME], result.truth[:, T_MU]
-    mu_max = ParameterSet().get("OUT_MU_MAX")
+    mu_max = ParameterSet().get("ENV_MU_MAX")
     assert np.max(np.abs(mu)) <= mu_max + math.radians(2.0)  # the bank limit, to the middle loop's overshoot
     established = np.flatnonzero(np.abs(mu) >= 0.9 * mu_max)[0]  # the bank established
     gamma_error = np.degrees(result.truth[established:, T_GAMMA]) + 10.0
@@ -378,3 +387,42 @@ def test_a_course_reversal_keeps_its_flight_path_and_turns_one_way(plant):
     backwards = np.max(direction * (np.maximum.accumulate(direction * chi) - direction * chi))
     assert backwards < 2.0, f"the turn went back {backwards:.1f} deg"
     assert t[-1] == pytest.approx(60.0)
+    m = metrics(result)  # the campaign's figures say the same
+    assert m["max_gamma_error_deg"] <= GAMMA_ERROR_BOUND_DEG
+    assert not course_reversed(result)
+    assert math.isfinite(m["chi_settling_time_s"]) and m["chi_settling_time_s"] < 60.0 - 2.0
+
+
+SPEED_STEP = """
+name = "speed-step"
+description = "Issue 16: from 120 m/s level, V 200 m/s with a 10 deg climb and a 45 deg turn"
+vehicle = "full-scale"
+mode = "trajectory"
+duration_s = 40.0
+[initial]
+speed_m_s = 120.0
+altitude_m = 3000.0
+[[segment]]
+start_s = 0.0
+[[segment]]
+start_s = 2.0
+speed_m_s = 200.0
+gamma_deg = 10.0
+chi_deg = 45.0
+"""
+
+
+def test_a_thrust_limited_acceleration_is_not_a_divergence():
+    """The speed error is measured against the speed the thrust could have reached: the 30 %-of-V bound used to
+    call this step diverged after 8 s while the vehicle accelerated at full thrust; the course, against the turn
+    the bank limit allows."""
+    scenario = parse_scenario(SPEED_STEP, source="speed-step.toml")
+    assert scenario.error_bound == 0.5  # the trajectory mode's default bound, unchanged
+    result = run_scenario(scenario, "ndi-do")
+    assert not result.diverged, result.divergence_reason
+    thrust_max = result.trim.vehicle.thrust_max_n
+    assert np.mean(result.commands[200:800, 6] >= thrust_max - 1.0) > 0.5  # it was thrust-limited meanwhile
+    assert result.truth[-1, T_SPEED] == pytest.approx(200.0, abs=2.0)  # and got there
+    # The old bound, 30 % of the commanded speed for 2 s, would have ended it.
+    old_error = np.abs(result.truth[1:, T_SPEED] - result.setpoints[:, 0]) / result.setpoints[:, 0]
+    assert np.count_nonzero(old_error > 0.3) * 0.01 > 2.0

@@ -160,7 +160,7 @@ def test_alpha_solve_converges_on_the_grid_or_asks_for_the_most():
         r_hi = normal_force_residual(ALPHA_MAX_RAD, qs, lon, normal, surfaces, FULL_SCALE, TABLES, coeffs)
         for alpha0 in (ALPHA_MIN_RAD, 0.0, math.radians(5.0), ALPHA_MAX_RAD):  # cold and warm starts
             alpha = solve_alpha_command(
-                alpha0, qs, lon, normal, surfaces, FULL_SCALE, TABLES, coeffs, DEFAULT_ITERATIONS
+                alpha0, qs, lon, normal, ALPHA_MAX_RAD, surfaces, FULL_SCALE, TABLES, coeffs, DEFAULT_ITERATIONS
             )
             case = (speed, gamma_deg, load_g, altitude, round(math.degrees(alpha0), 1))
             if r_lo < 0.0 < r_hi:
@@ -181,7 +181,7 @@ def test_alpha_solve_with_one_iteration_is_not_converged():
     """The iteration count matters: the test above would notice a solver that does not iterate."""
     coeffs, surfaces = np.zeros(6), np.zeros(6)
     qs, lon, normal = alpha_problem(120.0, 15.0, 3.0, 6000.0)
-    alpha = solve_alpha_command(ALPHA_MAX_RAD, qs, lon, normal, surfaces, FULL_SCALE, TABLES, coeffs, 1)
+    alpha = solve_alpha_command(ALPHA_MAX_RAD, qs, lon, normal, ALPHA_MAX_RAD, surfaces, FULL_SCALE, TABLES, coeffs, 1)
     r = normal_force_residual(alpha, qs, lon, normal, surfaces, FULL_SCALE, TABLES, coeffs)
     assert abs(r) > 1e-6 * normal
 

@@ -29,7 +29,7 @@ from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.identities import PRODUCT_ID, VENDOR_ID
 from sitl_plant.sensors import N_SENSORS
 
-MODE_NAMES = ("Hold", "Rates", "Aero angles", "Trajectory", "Maneuver", "Failsafe")
+MODE_NAMES = ("Hold", "Rates", "Aero angles", "Trajectory", "Maneuver", "Failsafe", "Recover")
 WAIT_S = 5.0  # a 1 Hz stream's five periods in sim time (the fake plant runs 4x faster); a command's answer
 
 
@@ -91,14 +91,15 @@ def test_available_modes_all_and_one_by_index(sitl: Sitl) -> None:
     assert {m.number_modes for m in all_modes} == {len(MODE_NAMES)}
     assert [m.custom_mode for m in all_modes] == list(range(len(MODE_NAMES)))  # NDIDO_CUSTOM_MODE
     selectable = {m.mode_name: not m.properties & mavlink.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE for m in all_modes}
-    assert selectable == {"Hold": 1, "Rates": 1, "Aero angles": 1, "Trajectory": 1, "Maneuver": 0, "Failsafe": 0}
+    expected = {"Hold": 1, "Rates": 1, "Aero angles": 1, "Trajectory": 1, "Maneuver": 0, "Failsafe": 0, "Recover": 1}
+    assert selectable == expected
     assert all_modes[1].properties & mavlink.MAV_MODE_PROPERTY_ADVANCED  # RATES
 
     # QGroundControl asks one index at a time, from 1 until mode_index == number_modes.
     ack, *one = _request(sitl.gcs, mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES, 3, "AVAILABLE_MODES")
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED and [m.mode_name for m in one] == ["Aero angles"]
     assert sitl.gcs.collect(_is("AVAILABLE_MODES"), 0.5) == []  # that one only
-    ack = _request(sitl.gcs, mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES, 7, "AVAILABLE_MODES")[0]
+    ack = _request(sitl.gcs, mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES, len(MODE_NAMES) + 1, "AVAILABLE_MODES")[0]
     assert ack.result == mavlink.MAV_RESULT_DENIED and sitl.gcs.collect(_is("AVAILABLE_MODES"), 0.5) == []
 
 

@@ -21,6 +21,7 @@ import math
 import numba
 import numpy as np
 
+from autopilot.law import envelope_protection as envelope
 from autopilot.law import extended_state_observer as eso
 from autopilot.law import incremental, sliding_mode
 from autopilot.law import parameters as prm
@@ -37,6 +38,7 @@ from autopilot.law.middle_loop import (
 )
 from autopilot.law.onboard_model import aero_forces_and_moments, control_effectiveness, flight_path_angles
 from autopilot.law.outer_loop import outer_loop
+from autopilot.law.recovery import middle_loop_scale, pull_limit, recovered
 from sitl_plant.aircraft import vehicle as vp
 from sitl_plant.environment.atmosphere import density
 from sitl_plant.sensors import (
@@ -55,11 +57,12 @@ CONTROL_PERIOD_US = SAMPLE_PERIOD_US
 CONTROL_PERIOD_S = SAMPLE_PERIOD_S
 
 # Command modes: which loops run. The dialect's NDIDO_SETPOINT_KIND numbers them the same (a test checks it).
-MODE_NAMES = ("rates", "aero-angles", "trajectory")
-MODE_RATES, MODE_AERO_ANGLES, MODE_TRAJECTORY = range(len(MODE_NAMES))  # in MODE_NAMES' order
+MODE_NAMES = ("rates", "aero-angles", "trajectory", "recover")
+MODE_RATES, MODE_AERO_ANGLES, MODE_TRAJECTORY, MODE_RECOVER = range(len(MODE_NAMES))  # in MODE_NAMES' order
+GUIDED_MODES = (MODE_TRAJECTORY, MODE_RECOVER)  # the modes the outer loop flies (and sets the thrust of)
 
-# Setpoint vector: three mode-specific values (rad/s | rad | m/s, rad, rad) and a thrust command (N)
-# used by the rates and aero-angles modes (the trajectory mode computes its own).
+# Setpoint vector: three mode-specific values (rad/s | rad | m/s, rad, rad | the hold speed m/s, unused,
+# unused) and a thrust command (N) used by the rates and aero-angles modes (the outer loop computes its own).
 SP_THRUST = 3
 N_SETPOINT = 4
 
@@ -91,11 +94,27 @@ TL_SATURATED = 9  # 1.0 when any surface hit its limit
 TL_X_DOT_EPS = 10  # 3: compensator output (rad/s)
 TL_FLIGHT_PATH = 13  # 3: measured gamma, chi, mu (rad)
 TL_THRUST_C = 16
-N_TELEMETRY = 17
+TL_ENVELOPE = 17  # the envelope protections that cut this period's command (envelope_protection's bits)
+TL_RECOVERED = 18  # recover mode: 1.0 once the flight is level, steady and at the hold speed (recovery)
+N_TELEMETRY = 19
 
 # Workspace rows (each 6 wide).
-_W_COEFFS, _W_FORCES, _W_SCRATCH, _W_G, _W_BOX, _W_VEC, _W_DERIV, _W_AUTH, _W_LAW = 0, 1, 2, 4, 7, 9, 18, 24, 25
-N_WORK_ROWS = 28
+_W_COEFFS, _W_FORCES, _W_SCRATCH, _W_G, _W_BOX, _W_VEC, _W_DERIV, _W_AUTH, _W_LAW, _W_ENV = (
+    0,
+    1,
+    2,
+    4,
+    7,
+    9,
+    18,
+    24,
+    25,
+    28,
+)
+N_WORK_ROWS = 30
+
+
+NO_BANK_LIMIT_RAD = 0.5 * math.pi - 1e-3  # the bank protection lifted: the outer loop's tan(mu_max) stays finite
 
 
 def make_workspace() -> np.ndarray:
@@ -137,7 +156,7 @@ def enter_mode(mode: int, cstate: np.ndarray) -> None:
     """
     if mode != MODE_RATES:
         cstate[CS_XI : CS_XI + 3] = 0.0
-    if mode == MODE_TRAJECTORY:
+    if mode in GUIDED_MODES:
         cstate[CS_ALPHA_C] = cstate[CS_X_PREV]
         cstate[CS_TURN] = 0.0  # a new course command picks its own way round
 
@@ -284,20 +303,46 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     limits = P[vp.P_SURF_LIMIT : vp.P_SURF_LIMIT + 6]
     mask = int(params[prm.ALLOC_MASK])
 
+    # Envelope protection's limits (envelope_protection): [alpha_max, nz_max, mu_max], each lifted when its
+    # ENV_PROTECT bit is clear, and the speed floor.
+    protect = int(params[prm.ENV_PROTECT])
+    rig = P[vp.P_RIG] > 0.5
+    env_limits = work[_W_ENV, :3]
+    env_limits[0] = params[prm.ENV_ALPHA_MAX] if protect & envelope.PROTECT_ALPHA else math.inf
+    env_limits[1] = params[prm.ENV_NZ_MAX] if protect & envelope.PROTECT_LOAD_FACTOR else math.inf
+    env_limits[2] = params[prm.ENV_MU_MAX] if protect & envelope.PROTECT_BANK else NO_BANK_LIMIT_RAD
+    speed_floor = 0.0
+    if protect & envelope.PROTECT_SPEED and not rig:
+        speed_floor = params[prm.ENV_VS_FACTOR] * envelope.stall_speed(rho, u_star, P, tables, scratch[0])
+    cuts = 0
+
     # Outer loop.
-    if mode == MODE_TRAJECTORY:
+    s_c = work[_W_ENV + 1, :3]
+    if mode == MODE_TRAJECTORY or mode == MODE_RECOVER:  # noqa: SIM109 (numba: no tuple membership here)
+        s_c[0], s_c[1], s_c[2] = setpoint[0], setpoint[1], setpoint[2]
+        if mode == MODE_RECOVER:
+            s_c[1], s_c[2] = 0.0, chi  # level, on the course flown: no lateral demand (recovery)
+            env_limits[1] = min(env_limits[1], pull_limit(mu, params[prm.ENV_NZ_MAX]))  # roll first, then pull
+        if s_c[0] < speed_floor:
+            s_c[0] = speed_floor
+            cuts |= envelope.PROTECT_SPEED
+        if speed < speed_floor:
+            # Energy priority (docs/control-laws.md): the flight path first, the speed given up when thrust runs
+            # out; but below the floor the climb is given up, to the steepest the maximum thrust sustains.
+            s_c[1] = min(
+                s_c[1], envelope.sustainable_climb(rho, speed, cstate[CS_ALPHA_C], u_star, P, tables, scratch[0])
+            )
+            cuts |= envelope.PROTECT_SPEED
         flown = work[_W_LAW + 2, :4]
         flown[0], flown[1], flown[2], flown[3] = speed, gamma, chi, mu
-        limits_out = work[_W_LAW + 2, 4:6]
-        limits_out[0], limits_out[1] = params[prm.OUT_NZ_MAX], params[prm.OUT_MU_MAX]
-        outer_loop(
-            setpoint,
+        alpha_cut, load_cut, bank_cut = outer_loop(
+            s_c,
             flown,
             rho,
             cstate[CS_ALPHA_C],
             u_star,
             params[prm.OUT_OMEGA_V : prm.OUT_OMEGA_C + 1],
-            limits_out,
+            env_limits,
             cstate[CS_TURN : CS_TURN + 2],
             P,
             tables,
@@ -305,23 +350,41 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
             int(params[prm.AOA_SOLVE_ITER]),
             vec_a,
         )
+        if alpha_cut:
+            cuts |= envelope.PROTECT_ALPHA
+        if load_cut:
+            cuts |= envelope.PROTECT_LOAD_FACTOR
+        if bank_cut:
+            cuts |= envelope.PROTECT_BANK
         x_c[0], x_c[1], x_c[2] = vec_a[0], 0.0, vec_a[1]
         thrust_c = vec_a[2]
         cstate[CS_ALPHA_C] = vec_a[0]
-    elif mode == MODE_AERO_ANGLES:
-        x_c[0], x_c[1], x_c[2] = setpoint[0], setpoint[1], setpoint[2]
+    else:
+        if speed < speed_floor:  # below the floor: all the thrust there is
+            thrust_c = P[vp.P_THRUST_MAX]
+            cuts |= envelope.PROTECT_SPEED
+        if mode == MODE_AERO_ANGLES:
+            x_c[0], x_c[1], x_c[2] = setpoint[0], setpoint[1], setpoint[2]
+            cuts |= envelope.protect_aero_angles(
+                x_c, speed, rho, cstate[CS_THRUST], protect, env_limits, u_star, P, tables, scratch[0]
+            )
 
     # Middle loop.
     if mode == MODE_RATES:
         omega_c[0], omega_c[1], omega_c[2] = setpoint[0], setpoint[1], setpoint[2]
+        vec_b[0], vec_b[1] = params[prm.MID_OMEGA_A], params[prm.MID_OMEGA_M]
+        cuts |= envelope.protect_rates(omega_c, alpha, mu, gamma, speed, protect, env_limits, vec_b, P)
         for k in range(3):
             telemetry[TL_X_C + k] = math.nan
             telemetry[TL_X_DOT_EPS + k] = 0.0
     else:
         vec_b[0], vec_b[1], vec_b[2] = alpha, beta, mu
-        angle_rate_reference(
-            x_c, vec_b, params[prm.MID_OMEGA_A : prm.MID_OMEGA_M + 1], params[prm.MID_MUDOT_MAX], x_dot_c
-        )
+        bandwidths = work[_W_ENV, 3:6]
+        bandwidths[:] = params[prm.MID_OMEGA_A : prm.MID_OMEGA_M + 1]
+        if mode == MODE_RECOVER:  # the bandwidths the authority at this dynamic pressure allows (recovery)
+            for k in range(3):
+                bandwidths[k] *= middle_loop_scale(speed, s_c[0])
+        angle_rate_reference(x_c, vec_b, bandwidths, params[prm.MID_MUDOT_MAX], x_dot_c)
         gain = middle_loop_gain(law, params)
         # Conditional integration: while the surfaces saturate, the inner loop cannot follow and the
         # compensator would only wind up (docs/control-laws.md, "Anti-windup of the compensator").
@@ -334,7 +397,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
         w = mass * P[vp.P_GRAVITY]
         fyw = -ca * sb * fx + cb * fy - sa * sb * fz + w * math.cos(gamma) * math.sin(mu)
         fzw = -sa * fx + ca * fz + w * math.cos(gamma) * math.cos(mu)
-        wind_axis_drift(beta, mu, gamma, speed, mass, fyw, fzw, P[vp.P_RIG] > 0.5, drift)
+        wind_axis_drift(beta, mu, gamma, speed, mass, fyw, fzw, rig, drift)
         for k in range(3):
             vec_a[k] = x_dot_c[k] + cstate[CS_XI + k]
             telemetry[TL_X_C + k] = x_c[k]
@@ -414,3 +477,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     telemetry[TL_FLIGHT_PATH + 1] = chi
     telemetry[TL_FLIGHT_PATH + 2] = mu
     telemetry[TL_THRUST_C] = command[6]
+    telemetry[TL_ENVELOPE] = cuts
+    telemetry[TL_RECOVERED] = 0.0
+    if mode == MODE_RECOVER and recovered(mu, gamma, speed, s_c[0], p, q, r):
+        telemetry[TL_RECOVERED] = 1.0

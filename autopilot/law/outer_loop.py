@@ -46,14 +46,23 @@ def lift_drag(alpha, qs, surfaces, P, tables, coeffs):
 
 @numba.njit(cache=True, error_model="numpy")
 def normal_force_residual(alpha, qs, longitudinal_demand, normal_demand, surfaces, P, tables, coeffs):
+    """R(alpha) of the module docstring, with the thrust the engine can give: T cos(alpha) = m V_dot_c + D +
+    m g sin(gamma) held within [T_min, T_max] cos(alpha) (docs/control-laws.md, "Energy priority": a speed the
+    thrust cannot reach is given up, and its thrust must not enter the normal force; an unbounded negative thrust
+    asked 23 deg of alpha for a 50 m/s deceleration)."""
     lift, drag = lift_drag(alpha, qs, surfaces, P, tables, coeffs)
-    return lift * math.cos(alpha) + (longitudinal_demand + drag) * math.sin(alpha) - normal_demand * math.cos(alpha)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    axial = min(max(longitudinal_demand + drag, P[vp.P_THRUST_MIN] * ca), P[vp.P_THRUST_MAX] * ca)
+    return lift * ca + axial * sa - normal_demand * ca
 
 
 @numba.njit(cache=True, error_model="numpy")
-def solve_alpha_command(alpha0, qs, longitudinal_demand, normal_demand, surfaces, P, tables, coeffs, iterations):
-    """Newton on R(alpha) = 0 within [ALPHA_MIN, ALPHA_MAX]; bisection when a step leaves the bracket."""
-    lo, hi = ALPHA_MIN_RAD, ALPHA_MAX_RAD
+def solve_alpha_command(
+    alpha0, qs, longitudinal_demand, normal_demand, alpha_max, surfaces, P, tables, coeffs, iterations
+):
+    """Newton on R(alpha) = 0 within [ALPHA_MIN, min(ALPHA_MAX, alpha_max)]; bisection when a step leaves the
+    bracket."""
+    lo, hi = ALPHA_MIN_RAD, min(ALPHA_MAX_RAD, alpha_max)
     r_lo = normal_force_residual(lo, qs, longitudinal_demand, normal_demand, surfaces, P, tables, coeffs)
     r_hi = normal_force_residual(hi, qs, longitudinal_demand, normal_demand, surfaces, P, tables, coeffs)
     if r_hi <= 0.0:
@@ -105,15 +114,17 @@ def course_error(chi_c, chi, turn):
 
 @numba.njit(cache=True, error_model="numpy")
 def outer_loop(s_c, flown, rho, alpha_prev, surfaces, omegas, limits, turn, P, tables, coeffs, iterations, out):
-    """[alpha_c, mu_c, thrust_c] into out[3] (thrust within the engine limits).
+    """[alpha_c, mu_c, thrust_c] into out[3] (thrust within the engine limits); returns which limits cut the
+    command: (alpha, load factor, bank).
 
-    flown: the measured [V, gamma, chi, mu]; limits: [nz_max (g), mu_max (rad)]; turn: the course latch
-    (course_error). The normal-acceleration demand is limited to [0, nz_max] g keeping its direction, and its
-    bank to +/-mu_max; alpha_c is solved for the demand's component along the lift direction of the bank
-    actually flown (docs/control-laws.md, "Outer loop": so that the climb does not balloon while it rolls in).
+    flown: the measured [V, gamma, chi, mu]; limits: [alpha_max (rad), nz_max (g), mu_max (rad)] (the envelope
+    protection's); turn: the course latch (course_error). The normal-acceleration demand is limited to
+    [0, nz_max] g keeping its direction, and its bank to +/-mu_max; alpha_c is solved for the demand's component
+    along the lift direction of the bank actually flown (docs/control-laws.md, "Outer loop": so that the climb
+    does not balloon while it rolls in), within alpha_max.
     """
     speed, gamma, chi, mu = flown[0], flown[1], flown[2], flown[3]
-    nz_max, mu_max = limits[0], limits[1]
+    alpha_max, nz_max, mu_max = limits[0], limits[1], limits[2]
     g = P[vp.P_GRAVITY]
     mass = P[vp.P_MASS]
     v_dot_c = omegas[0] * (s_c[0] - speed)
@@ -126,11 +137,13 @@ def outer_loop(s_c, flown, rho, alpha_prev, surfaces, omegas, limits, turn, P, t
     lateral = speed * chi_dot_c * math.cos(gamma)
     # Bank limit: the lateral demand a bank of mu_max can give with this vertical one.
     reach = vertical * math.tan(mu_max)
+    bank_cut = abs(lateral) > reach
     lateral = max(-reach, min(reach, lateral))
     # Load-factor limit keeping the demand's direction, so mu_c is the unconstrained Eq. 29 bank.
     limit = nz_max * g
     demand = math.sqrt(vertical * vertical + lateral * lateral)
-    if demand > limit:
+    load_cut = demand > limit
+    if load_cut:
         vertical *= limit / demand
         lateral *= limit / demand
     mu_c = math.atan2(lateral, vertical)  # Eq. 29
@@ -140,9 +153,13 @@ def outer_loop(s_c, flown, rho, alpha_prev, surfaces, omegas, limits, turn, P, t
     # mu = mu_c it is the whole demand; while the bank rolls in, only what that bank can use.
     along = max(vertical * math.cos(mu) + lateral * math.sin(mu), 0.0)
     normal = mass * along
-    alpha_c = solve_alpha_command(alpha_prev, qs, longitudinal, normal, surfaces, P, tables, coeffs, iterations)
+    alpha_c = solve_alpha_command(
+        alpha_prev, qs, longitudinal, normal, alpha_max, surfaces, P, tables, coeffs, iterations
+    )
+    alpha_cut = alpha_max < ALPHA_MAX_RAD and alpha_c >= alpha_max
     _, drag = lift_drag(alpha_c, qs, surfaces, P, tables, coeffs)
     thrust = (longitudinal + drag) / math.cos(alpha_c)  # Eq. 31 (beta_c = 0)
     out[0] = alpha_c
     out[1] = mu_c
     out[2] = min(max(thrust, P[vp.P_THRUST_MIN]), P[vp.P_THRUST_MAX])
+    return alpha_cut, load_cut, bank_cut

@@ -81,7 +81,7 @@ N_PARAMS = len(TABLE)
     OUT_OMEGA_V,
     OUT_OMEGA_G,
     OUT_OMEGA_C,
-    OUT_NZ_MAX,
+    ENV_NZ_MAX,
     NDO_L_P,
     NDO_L_Q,
     NDO_L_R,
@@ -98,7 +98,11 @@ N_PARAMS = len(TABLE)
     SMC_PHI,
     SYNC_FILT_WN,
     SYNC_FILT_ZETA,
-    OUT_MU_MAX,
+    ENV_MU_MAX,
+    ENV_ALPHA_MAX,
+    ENV_VS_FACTOR,
+    ENV_PROTECT,
+    FS_GCS_ACTION,
 ) = range(N_PARAMS)
 _CONSTANT_NAMES = [
     "NDI_OMEGA_P",
@@ -113,7 +117,7 @@ _CONSTANT_NAMES = [
     "OUT_OMEGA_V",
     "OUT_OMEGA_G",
     "OUT_OMEGA_C",
-    "OUT_NZ_MAX",
+    "ENV_NZ_MAX",
     "NDO_L_P",
     "NDO_L_Q",
     "NDO_L_R",
@@ -130,7 +134,11 @@ _CONSTANT_NAMES = [
     "SMC_PHI",
     "SYNC_FILT_WN",
     "SYNC_FILT_ZETA",
-    "OUT_MU_MAX",
+    "ENV_MU_MAX",
+    "ENV_ALPHA_MAX",
+    "ENV_VS_FACTOR",
+    "ENV_PROTECT",
+    "FS_GCS_ACTION",
 ]
 if tuple(_CONSTANT_NAMES) != tuple(p.name for p in TABLE):
     raise ParameterError("autopilot/params.toml and the index constants in parameters.py disagree")

@@ -8,7 +8,9 @@ Custom modes (NDIDO_CUSTOM_MODE) map onto the controller's three command modes:
   AERO_ANGLES  alpha, beta, mu (NDIDO_AERO_ANGLE_TARGET), middle and inner loops
   TRAJECTORY   V, gamma, chi (NDIDO_TRAJECTORY_TARGET), all three loops
   MANEUVER     an uploaded scenario's setpoints, period by period (maneuver.py)
-  FAILSAFE     GCS lost in a maneuver: wings-level trim as HOLD; plant data lost: trim surfaces held
+  FAILSAFE     GCS lost in a maneuver: wings-level trim as HOLD, or RECOVER's flight first (FS_GCS_ACTION);
+               plant data lost: trim surfaces held
+  RECOVER      upset recovery (autopilot.law.recovery) toward the trim's speed, then HOLD
 
 Every method that can refuse returns the reason (None when done); a refusal changes nothing.
 """
@@ -21,7 +23,8 @@ from enum import Enum
 
 import numpy as np
 
-from autopilot.law.controller import MODE_AERO_ANGLES, MODE_RATES, MODE_TRAJECTORY, TL_FLIGHT_PATH
+from autopilot.law import parameters as prm
+from autopilot.law.controller import MODE_AERO_ANGLES, MODE_RATES, MODE_RECOVER, MODE_TRAJECTORY, TL_FLIGHT_PATH
 from autopilot.vehicle.envelope import FREE_ALPHA_DEG, GAMMA_LIMIT_DEG, RIG_ALPHA_DEG, Envelope
 from autopilot.vehicle.flight_control import FlightControl
 from mavlink_bridge.enums import enum_labels
@@ -35,6 +38,8 @@ AERO_ANGLES = mavlink.NDIDO_CUSTOM_MODE_AERO_ANGLES
 TRAJECTORY = mavlink.NDIDO_CUSTOM_MODE_TRAJECTORY
 MANEUVER = mavlink.NDIDO_CUSTOM_MODE_MANEUVER
 FAILSAFE = mavlink.NDIDO_CUSTOM_MODE_FAILSAFE
+RECOVER = mavlink.NDIDO_CUSTOM_MODE_RECOVER
+FS_GCS_RECOVER = prm.TABLE[prm.FS_GCS_ACTION].values.index("recover")
 MODE_LABELS = enum_labels("NDIDO_CUSTOM_MODE")  # {0: "HOLD", 1: "RATES", ...}
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2, as PX4 and ArduPilot
 
@@ -76,10 +81,27 @@ class Commander:
         if old != mode:
             self._on_mode_change(old, mode)
 
+    def _fly_trim(self) -> None:
+        self.flight.set_target(MODE_AERO_ANGLES, self.trim.alpha_rad, 0.0, 0.0, self.trim.thrust_n)
+
+    def _fly_recovery(self) -> None:
+        self.flight.set_target(MODE_RECOVER, self.trim.speed_m_s, 0.0, 0.0, 0.0)
+
     def hold(self) -> None:
         """Wings-level trim: the safe mode everything falls back to."""
-        self.flight.set_target(MODE_AERO_ANGLES, self.trim.alpha_rad, 0.0, 0.0, self.trim.thrust_n)
+        self._fly_trim()
         self._switch(HOLD)
+
+    def recovery_done(self) -> str | None:
+        """After a step that found the recovery done (FlightControl.recovered): RECOVER goes to HOLD, a recovering
+        FAILSAFE flies HOLD's trim and stays FAILSAFE. Returns what was done, for the GCS."""
+        if self.custom_mode == RECOVER:
+            self.hold()
+            return "recovered: HOLD"
+        if self.custom_mode == FAILSAFE:
+            self._fly_trim()
+            return "recovered: FAILSAFE flies the wings-level trim until a mode is set"
+        return None
 
     def set_mode(self, mode: int, sensors: np.ndarray) -> str | None:
         """A GCS mode change (MAV_CMD_DO_SET_MODE / SET_MODE). Leaving MANEUVER aborts it."""
@@ -93,12 +115,14 @@ class Commander:
             return "no plant data: FAILSAFE until it returns"
         if not self.armed:
             return "disarmed: arm first"
-        if mode == TRAJECTORY and self.envelope.rig:
-            return self.envelope.check_trajectory(0.0, 0.0, 0.0)
+        if mode in (TRAJECTORY, RECOVER) and self.envelope.rig:
+            return f"{MODE_LABELS[mode]} is not available on the rig (translation is locked)"
         if self.custom_mode == MANEUVER:
             self.abort_maneuver(f"mode change to {MODE_LABELS[mode]}")
         if mode == HOLD:
             self.hold()
+        elif mode == RECOVER:
+            self._fly_recovery()
         elif mode == RATES:
             self.flight.set_target(MODE_RATES, 0.0, 0.0, 0.0, self.flight.last_thrust)
         elif mode == AERO_ANGLES:
@@ -179,10 +203,15 @@ class Commander:
         self._switch(MANEUVER)
 
     def enter_failsafe(self, cause: FailsafeCause) -> None:
-        """GCS lost: the wings-level trim recovery of HOLD, reported as FAILSAFE. Plant lost: the
-        service stops stepping and holds the trim surfaces; HOLD's target is set for when data returns."""
+        """GCS lost: HOLD's wings-level trim, or RECOVER's flight when FS_GCS_ACTION is recover (free flight),
+        reported as FAILSAFE. Plant lost: the service stops stepping and holds the trim surfaces; HOLD's
+        target is set for when data returns."""
         if self.custom_mode == MANEUVER:
             self.abort_maneuver(cause.value)
-        self.flight.set_target(MODE_AERO_ANGLES, self.trim.alpha_rad, 0.0, 0.0, self.trim.thrust_n)
+        recover = int(self.flight.params.get("FS_GCS_ACTION")) == FS_GCS_RECOVER and not self.envelope.rig
+        if cause is FailsafeCause.GCS_LOST and recover:
+            self._fly_recovery()
+        else:
+            self._fly_trim()
         self.failsafe = cause  # before the switch: its immediate HEARTBEAT must say CRITICAL
         self._switch(FAILSAFE)

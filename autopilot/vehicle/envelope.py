@@ -13,7 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.law.controller import CONTROL_PERIOD_S, MODE_AERO_ANGLES, MODE_RATES, MODE_TRAJECTORY, SP_THRUST
+from autopilot.law.controller import (
+    CONTROL_PERIOD_S,
+    MODE_AERO_ANGLES,
+    MODE_RATES,
+    MODE_RECOVER,
+    MODE_TRAJECTORY,
+    SP_THRUST,
+)
 from autopilot.vehicle.vehicle_config import VehicleConfig
 
 RATE_LIMIT_DEG_S = 360.0  # |p|, |q|, |r| commands
@@ -91,6 +98,8 @@ class Envelope:
             reason = self.check_aero_angles(a, b, c)
         elif mode == MODE_TRAJECTORY:
             return self.check_trajectory(a, b, c)  # thrust is the outer loop's own
+        elif mode == MODE_RECOVER:
+            return self.check_trajectory(a, 0.0, 0.0)  # the speed to recover to; the rest is the mode's own
         else:
             return f"unknown controller mode {mode}"
         return reason or self.check_thrust(float(row[SP_THRUST]))

@@ -8,6 +8,7 @@ that a lockstep SITL period and a simulator period compute the same numbers from
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -17,13 +18,16 @@ from autopilot.law.controller import (
     CS_SATURATED,
     CS_THRUST,
     CS_U_STAR,
+    GUIDED_MODES,
     MODE_AERO_ANGLES,
     MODE_RATES,
-    MODE_TRAJECTORY,
+    MODE_RECOVER,
     N_CSTATE,
     N_SETPOINT,
     N_TELEMETRY,
     SP_THRUST,
+    TL_ENVELOPE,
+    TL_RECOVERED,
     controller_step,
     enter_mode,
     initial_state,
@@ -38,6 +42,8 @@ from sitl_plant.models.equations_of_motion import N_COMMAND
 from sitl_plant.sensors import N_SENSORS, S_AIRSPEED, S_ALTITUDE, S_QUAT
 
 _EPS = 1e-9
+# NDIDO_SATURATION_ENVELOPE_* are the envelope protection's cut bits (envelope_protection.PROTECT_*) shifted up by this.
+ENVELOPE_FLAG_SHIFT = 8
 
 
 class FlightControl:
@@ -48,7 +54,7 @@ class FlightControl:
         self.tables = load_aero_database().as_tuple()
         self.params = params
         self.values = params.values.copy()  # what the step reads: the parameters plus a maneuver's overrides
-        self.alloc_override: int | None = None
+        self.scenario_overrides: dict[int, float] = {}  # a maneuver's ALLOC_MASK and ENV_PROTECT
         self.cstate = np.zeros(N_CSTATE)
         self.work = make_workspace()
         self.command = np.zeros(N_COMMAND)
@@ -60,6 +66,7 @@ class FlightControl:
         self.flown_setpoint = np.zeros(N_SETPOINT)
         self.initialized = False
         self.saturation = 0  # NDIDO_SATURATION_FLAGS of the last step
+        self._announced_cuts = 0  # envelope cuts already reported for the present target (new_envelope_cuts)
         self.limits = self.P[vp.P_SURF_LIMIT : vp.P_SURF_LIMIT + 6].copy()
         self.reach = self.P[vp.P_SURF_RATE : vp.P_SURF_RATE + 6] * CONTROL_PERIOD_S
         self._limits, self._reach = self.limits.tolist(), self.reach.tolist()
@@ -71,12 +78,17 @@ class FlightControl:
     def sync_parameters(self) -> None:
         """Copy the parameter set into the step's vector (after a PARAM_SET or a maneuver start/end)."""
         self.values[:] = self.params.values
-        if self.alloc_override is not None:
-            self.values[prm.ALLOC_MASK] = self.alloc_override
+        for index, value in self.scenario_overrides.items():
+            self.values[index] = value
 
-    def set_alloc_override(self, mask: int | None) -> None:
-        """A maneuver's surface set (its scenario's `surfaces`), as prepare_flight sets ALLOC_MASK."""
-        self.alloc_override = mask
+    def set_scenario_overrides(self, surface_mask: int | None, lifted: Callable[[int], int] | None = None) -> None:
+        """A maneuver's surface set (its scenario's `surfaces`) and lifted protections (`lifted(ENV_PROTECT)`,
+        Scenario.envelope_protections), as prepare_flight sets ALLOC_MASK and ENV_PROTECT; None: none."""
+        self.scenario_overrides = {}
+        if surface_mask is not None:
+            self.scenario_overrides[prm.ALLOC_MASK] = surface_mask
+        if lifted is not None:
+            self.scenario_overrides[prm.ENV_PROTECT] = lifted(int(self.params.get("ENV_PROTECT")))
         self.sync_parameters()
 
     @property
@@ -122,12 +134,16 @@ class FlightControl:
             self._enter_mode(mode)
         self.setpoint[0], self.setpoint[1], self.setpoint[2] = a, b, c
         self.setpoint[SP_THRUST] = thrust
+        self._announced_cuts = 0
 
     def set_setpoint_row(self, mode: int, row: np.ndarray) -> None:
         """A maneuver period's row, copied bit for bit from Scenario.setpoints."""
         if mode != self.mode:
             self._enter_mode(mode)
+        elif np.array_equal(row, self.setpoint):
+            return
         self.setpoint[:] = row
+        self._announced_cuts = 0
 
     def _enter_mode(self, mode: int) -> None:
         enter_mode(mode, self.cstate)  # the controller's own API prepares its state for the new loops
@@ -171,7 +187,7 @@ class FlightControl:
             if at_limit or at_rate:
                 flags |= 1 << j
         lo, hi = self.thrust_range
-        if self.mode == MODE_TRAJECTORY:
+        if self.mode in GUIDED_MODES:
             clipped = u[6] <= lo + _EPS or u[6] >= hi - _EPS  # the outer loop's demand is not exposed
         else:
             clipped = not lo <= self.setpoint[SP_THRUST] <= hi
@@ -179,7 +195,23 @@ class FlightControl:
             flags |= mavlink.NDIDO_SATURATION_THRUST
         if integrator_held:
             flags |= mavlink.NDIDO_SATURATION_INTEGRATOR_HELD
-        return flags
+        return flags | self.envelope_cuts << ENVELOPE_FLAG_SHIFT
+
+    @property
+    def envelope_cuts(self) -> int:
+        """The envelope protections that cut the last step's command (envelope_protection.PROTECT_* bits)."""
+        return int(self.telemetry[TL_ENVELOPE])
+
+    def new_envelope_cuts(self) -> int:
+        """The cuts of the last step not yet reported for the present target (each is reported once)."""
+        new = self.envelope_cuts & ~self._announced_cuts
+        self._announced_cuts |= new
+        return new
+
+    @property
+    def recovered(self) -> bool:
+        """The recover mode's last step found the flight level, steady and at the hold speed (law.recovery)."""
+        return self.flown_mode == MODE_RECOVER and self.telemetry[TL_RECOVERED] > 0.5
 
     def trim_command(self, surfaces: np.ndarray, thrust: float) -> np.ndarray:
         """The command that holds the trim surfaces (failsafe without plant data, disarmed)."""

@@ -64,6 +64,10 @@ def load_maneuver(text: bytes, upload_id: int, name: str, config: VehicleConfig,
         raise ManeuverError(
             f"scenario is for the {scenario.vehicle} {where}; this autopilot flies the {config.name} {here}"
         )
+    if scenario.upset is not None:
+        # MAV_CMD_NDIDO_RESET carries a trim condition (speed, altitude, rig alpha), not a state: the plant would
+        # start from the trim and the maneuver would not be the one uploaded.
+        raise ManeuverError("an upset initial condition (attitude, rates, flow angles) flies in ndido-sim only")
     if config.rig:
         condition = TrimCondition(config.default.speed_m_s, 0.0, scenario.alpha_deg)
     else:

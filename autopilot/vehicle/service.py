@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import mavlink_bridge  # noqa: F401  (sets MAVLINK20 before anything could import pymavlink.mavutil)
-from autopilot.law.controller import CONTROL_PERIOD_S
+from autopilot.law.controller import CONTROL_PERIOD_S, MODE_RECOVER
 from autopilot.vehicle import commander as modes
 from autopilot.vehicle.command_router import ACCEPTED, FAILED, CommandRouter
 from autopilot.vehicle.commander import FailsafeCause
@@ -372,9 +372,8 @@ class AutopilotService:
             silence = failsafe.gcs_silence(now)
             commander.enter_failsafe(FailsafeCause.GCS_LOST)
             self._gcs_back_reported = False
-            self.statustext(
-                mavlink.MAV_SEVERITY_CRITICAL, f"FAILSAFE: no GCS heartbeat for {silence:.1f} s, wings-level trim"
-            )
+            action = "recover, then the wings-level trim" if vehicle.flight.mode == MODE_RECOVER else "wings-level trim"
+            self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"FAILSAFE: no GCS heartbeat for {silence:.1f} s, {action}")
         if commander.failsafe is FailsafeCause.GCS_LOST and not self._gcs_back_reported and failsafe.gcs_alive(now):
             self._gcs_back_reported = True
             self.statustext(mavlink.MAV_SEVERITY_NOTICE, "GCS heartbeat back: FAILSAFE until a mode is set")

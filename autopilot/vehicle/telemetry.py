@@ -26,8 +26,9 @@ from autopilot.vehicle.mavlink_util import clamp_int
 from autopilot.vehicle.vehicle import Vehicle
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.geodesy import north_east_m
+from sitl_plant.aircraft.vehicle import GRAVITY_M_S2
 from sitl_plant.models.kinematics import body_to_ned
-from sitl_plant.sensors import S_AIRSPEED, S_ALPHA, S_BETA, S_GYRO, S_QUAT
+from sitl_plant.sensors import S_ACCEL, S_AIRSPEED, S_ALPHA, S_ALTITUDE, S_BETA, S_GYRO, S_QUAT
 
 STOPPED = -1  # a stream's interval when it is off
 
@@ -407,6 +408,8 @@ class TelemetryBuilder:
             flight.flown_setpoint[:3].tolist(),
             flight.command[:6].tolist(),
             float(flight.command[6]),
+            s[S_ALTITUDE],
+            -s[S_ACCEL + 2] / GRAVITY_M_S2,  # n = -f_z / g, as HIGHRES_IMU's reader takes it
         )
 
     def maneuver_status(self) -> Any:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot.law.envelope_protection import envelope_cut_text
 from autopilot.law.parameters import LAW_STRUCTURE_PARAMS, ParameterSet, law_code
 from autopilot.scenario import DIVERGENCE_RATE_RAD_S
 from autopilot.vehicle.commander import Commander, FailsafeCause
@@ -117,14 +118,14 @@ class Vehicle:
     def begin_maneuver(self, loaded: LoadedManeuver, now: float) -> None:
         self.commander.armed = True
         self.commander.failsafe = None
-        self.flight.set_alloc_override(loaded.scenario.surface_mask)
+        self.flight.set_scenario_overrides(loaded.scenario.surface_mask, loaded.scenario.envelope_protections)
         self.runner.begin()
         self.failsafe.maneuver_start(now)
         self.commander.enter_maneuver()
         self._statustext(mavlink.MAV_SEVERITY_INFO, f"maneuver {loaded.name} started ({loaded.periods} periods)")
 
     def end_maneuver(self) -> None:
-        self.flight.set_alloc_override(None)
+        self.flight.set_scenario_overrides(None)
 
     def abort_maneuver(self, reason: str) -> None:
         """Stop the maneuver (or its start); the caller sets the mode that follows (HOLD, another, FAILSAFE)."""
@@ -222,9 +223,20 @@ class Vehicle:
             flight.initialize(self.plant_data.sensors, trim.surfaces_rad, trim.thrust_n)
             self.commander.hold()
             return flight.trim_command(trim.surfaces_rad, trim.thrust_n)
+        self._report_envelope_cuts()
+        if flight.recovered:
+            done = self.commander.recovery_done()
+            if done is not None:
+                self._statustext(mavlink.MAV_SEVERITY_NOTICE, done)
         if self.runner.running:
             self._maneuver_period_done()
         return command
+
+    def _report_envelope_cuts(self) -> None:
+        """Each protection that cuts the present target is reported once (a new target may be cut again)."""
+        new = self.flight.new_envelope_cuts()
+        if new:
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, "envelope: " + envelope_cut_text(new, self.params))
 
     def _maneuver_period_done(self) -> None:
         rates = self.plant_data.sensors[S_GYRO : S_GYRO + 3]

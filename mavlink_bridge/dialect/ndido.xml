@@ -61,6 +61,9 @@
       <entry value="2" name="NDIDO_SETPOINT_KIND_TRAJECTORY">
         <description>V, gamma, chi: all three loops.</description>
       </entry>
+      <entry value="3" name="NDIDO_SETPOINT_KIND_RECOVER">
+        <description>Upset recovery: the outer loop toward level flight, wings level, at the speed in setpoint[0] (m/s); setpoint[1] and setpoint[2] unused.</description>
+      </entry>
     </enum>
     <enum name="NDIDO_CUSTOM_MODE">
       <description>HEARTBEAT.custom_mode / SET_MODE custom_mode of the ndido autopilot (with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED). HOLD is 0 so that an all-zero custom mode is the safe one.</description>
@@ -81,6 +84,9 @@
       </entry>
       <entry value="5" name="NDIDO_CUSTOM_MODE_FAILSAFE">
         <description>Link or plant timeout: the autopilot flies its failsafe.</description>
+      </entry>
+      <entry value="6" name="NDIDO_CUSTOM_MODE_RECOVER">
+        <description>Upset recovery from any attitude: unload and roll wings level the shorter way, pull the nose to the horizon within the load-factor limit, recover the hold speed, then HOLD.</description>
       </entry>
     </enum>
     <enum name="NDIDO_MANEUVER_STATE">
@@ -150,6 +156,18 @@
       </entry>
       <entry value="128" name="NDIDO_SATURATION_INTEGRATOR_HELD">
         <description>Middle-loop compensator integration held (conditional integration while surfaces saturate).</description>
+      </entry>
+      <entry value="256" name="NDIDO_SATURATION_ENVELOPE_ALPHA">
+        <description>Envelope protection cut the command to the angle-of-attack limit (ENV_ALPHA_MAX).</description>
+      </entry>
+      <entry value="512" name="NDIDO_SATURATION_ENVELOPE_LOAD_FACTOR">
+        <description>Envelope protection cut the command to the load-factor limit (ENV_NZ_MAX).</description>
+      </entry>
+      <entry value="1024" name="NDIDO_SATURATION_ENVELOPE_BANK">
+        <description>Envelope protection cut the command to the bank limit (ENV_MU_MAX).</description>
+      </entry>
+      <entry value="2048" name="NDIDO_SATURATION_ENVELOPE_SPEED">
+        <description>Envelope protection: below the speed floor (ENV_VS_FACTOR times the stall speed), thrust at maximum or the speed command raised to the floor.</description>
       </entry>
     </enum>
     <enum name="MAV_CMD">
@@ -279,6 +297,9 @@
       <field type="float[3]" name="setpoint">The period's setpoint: body rates p q r (rad/s), or alpha beta mu (rad), or V (m/s) gamma chi (rad), by setpoint_kind.</field>
       <field type="float[6]" name="surfaces" units="rad">Surface commands, in the vehicle's surface order.</field>
       <field type="float" name="thrust" units="N">Thrust command.</field>
+      <extensions/>
+      <field type="float" name="altitude" units="m">Barometric altitude the controller flew on (the sensor sample's).</field>
+      <field type="float" name="load_factor">Normal load factor n = -f_z / g from the accelerometer's specific force along body z (FRD).</field>
     </message>
   </messages>
 </mavlink>

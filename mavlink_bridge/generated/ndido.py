@@ -410,8 +410,10 @@ NDIDO_SETPOINT_KIND_AERO_ANGLES = 1
 enums["NDIDO_SETPOINT_KIND"][1] = EnumEntry("NDIDO_SETPOINT_KIND_AERO_ANGLES", """alpha, beta, mu: middle and inner loops (HOLD flies this).""")
 NDIDO_SETPOINT_KIND_TRAJECTORY = 2
 enums["NDIDO_SETPOINT_KIND"][2] = EnumEntry("NDIDO_SETPOINT_KIND_TRAJECTORY", """V, gamma, chi: all three loops.""")
-NDIDO_SETPOINT_KIND_ENUM_END = 3
-enums["NDIDO_SETPOINT_KIND"][3] = EnumEntry("NDIDO_SETPOINT_KIND_ENUM_END", """""")
+NDIDO_SETPOINT_KIND_RECOVER = 3
+enums["NDIDO_SETPOINT_KIND"][3] = EnumEntry("NDIDO_SETPOINT_KIND_RECOVER", """Upset recovery: the outer loop toward level flight, wings level, at the speed in setpoint[0] (m/s); setpoint[1] and setpoint[2] unused.""")
+NDIDO_SETPOINT_KIND_ENUM_END = 4
+enums["NDIDO_SETPOINT_KIND"][4] = EnumEntry("NDIDO_SETPOINT_KIND_ENUM_END", """""")
 
 # NDIDO_CUSTOM_MODE
 enums["NDIDO_CUSTOM_MODE"] = Enum()
@@ -428,8 +430,10 @@ NDIDO_CUSTOM_MODE_MANEUVER = 4
 enums["NDIDO_CUSTOM_MODE"][4] = EnumEntry("NDIDO_CUSTOM_MODE_MANEUVER", """Flying an uploaded maneuver (MAV_CMD_NDIDO_MANEUVER_START).""")
 NDIDO_CUSTOM_MODE_FAILSAFE = 5
 enums["NDIDO_CUSTOM_MODE"][5] = EnumEntry("NDIDO_CUSTOM_MODE_FAILSAFE", """Link or plant timeout: the autopilot flies its failsafe.""")
-NDIDO_CUSTOM_MODE_ENUM_END = 6
-enums["NDIDO_CUSTOM_MODE"][6] = EnumEntry("NDIDO_CUSTOM_MODE_ENUM_END", """""")
+NDIDO_CUSTOM_MODE_RECOVER = 6
+enums["NDIDO_CUSTOM_MODE"][6] = EnumEntry("NDIDO_CUSTOM_MODE_RECOVER", """Upset recovery from any attitude: unload and roll wings level the shorter way, pull the nose to the horizon within the load-factor limit, recover the hold speed, then HOLD.""")
+NDIDO_CUSTOM_MODE_ENUM_END = 7
+enums["NDIDO_CUSTOM_MODE"][7] = EnumEntry("NDIDO_CUSTOM_MODE_ENUM_END", """""")
 
 # NDIDO_MANEUVER_STATE
 enums["NDIDO_MANEUVER_STATE"] = Enum()
@@ -486,8 +490,16 @@ NDIDO_SATURATION_THRUST = 64
 enums["NDIDO_SATURATION_FLAGS"][64] = EnumEntry("NDIDO_SATURATION_THRUST", """Thrust command clipped to the engine's range.""")
 NDIDO_SATURATION_INTEGRATOR_HELD = 128
 enums["NDIDO_SATURATION_FLAGS"][128] = EnumEntry("NDIDO_SATURATION_INTEGRATOR_HELD", """Middle-loop compensator integration held (conditional integration while surfaces saturate).""")
-NDIDO_SATURATION_FLAGS_ENUM_END = 129
-enums["NDIDO_SATURATION_FLAGS"][129] = EnumEntry("NDIDO_SATURATION_FLAGS_ENUM_END", """""")
+NDIDO_SATURATION_ENVELOPE_ALPHA = 256
+enums["NDIDO_SATURATION_FLAGS"][256] = EnumEntry("NDIDO_SATURATION_ENVELOPE_ALPHA", """Envelope protection cut the command to the angle-of-attack limit (ENV_ALPHA_MAX).""")
+NDIDO_SATURATION_ENVELOPE_LOAD_FACTOR = 512
+enums["NDIDO_SATURATION_FLAGS"][512] = EnumEntry("NDIDO_SATURATION_ENVELOPE_LOAD_FACTOR", """Envelope protection cut the command to the load-factor limit (ENV_NZ_MAX).""")
+NDIDO_SATURATION_ENVELOPE_BANK = 1024
+enums["NDIDO_SATURATION_FLAGS"][1024] = EnumEntry("NDIDO_SATURATION_ENVELOPE_BANK", """Envelope protection cut the command to the bank limit (ENV_MU_MAX).""")
+NDIDO_SATURATION_ENVELOPE_SPEED = 2048
+enums["NDIDO_SATURATION_FLAGS"][2048] = EnumEntry("NDIDO_SATURATION_ENVELOPE_SPEED", """Envelope protection: below the speed floor (ENV_VS_FACTOR times the stall speed), thrust at maximum or the speed command raised to the floor.""")
+NDIDO_SATURATION_FLAGS_ENUM_END = 2049
+enums["NDIDO_SATURATION_FLAGS"][2049] = EnumEntry("NDIDO_SATURATION_FLAGS_ENUM_END", """""")
 
 # MAV_CMD
 enums["MAV_CMD"] = Enum()
@@ -7243,22 +7255,22 @@ class MAVLink_ndido_flight_state_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE
     msgname = "NDIDO_FLIGHT_STATE"
-    fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "setpoint_kind", "setpoint", "surfaces", "thrust"]
-    ordered_fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "setpoint", "surfaces", "thrust", "setpoint_kind"]
-    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "uint8_t", "float", "float", "float"]
+    fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "setpoint_kind", "setpoint", "surfaces", "thrust", "altitude", "load_factor"]
+    ordered_fieldnames = ["time_usec", "alpha", "beta", "mu", "airspeed", "gamma", "chi", "p", "q", "r", "pitch", "setpoint", "surfaces", "thrust", "setpoint_kind", "altitude", "load_factor"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "uint8_t", "float", "float", "float", "float", "float"]
     fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"setpoint_kind": "NDIDO_SETPOINT_KIND"}
-    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "alpha": "rad", "beta": "rad", "mu": "rad", "airspeed": "m/s", "gamma": "rad", "chi": "rad", "p": "rad/s", "q": "rad/s", "r": "rad/s", "pitch": "rad", "surfaces": "rad", "thrust": "N"}
-    native_format = bytearray(b"<QfffffffffffffB")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 14, 11, 12, 13]
-    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 3, 6, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 3, 6, 0, 0]
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "alpha": "rad", "beta": "rad", "mu": "rad", "airspeed": "m/s", "gamma": "rad", "chi": "rad", "p": "rad/s", "q": "rad/s", "r": "rad/s", "pitch": "rad", "surfaces": "rad", "thrust": "N", "altitude": "m"}
+    native_format = bytearray(b"<QfffffffffffffBff")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 14, 11, 12, 13, 15, 16]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 3, 6, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 3, 6, 0, 0, 0, 0]
     crc_extra = 179
-    unpacker = struct.Struct("<Qffffffffff3f6ffB")
+    unpacker = struct.Struct("<Qffffffffff3f6ffBff")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, setpoint_kind: int, setpoint: Sequence[float], surfaces: Sequence[float], thrust: float):
+    def __init__(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, setpoint_kind: int, setpoint: Sequence[float], surfaces: Sequence[float], thrust: float, altitude: float = 0, load_factor: float = 0):
         MAVLink_message.__init__(self, MAVLink_ndido_flight_state_message.id, MAVLink_ndido_flight_state_message.msgname)
         self._fieldnames = MAVLink_ndido_flight_state_message.fieldnames
         self._instance_field = MAVLink_ndido_flight_state_message.instance_field
@@ -7278,9 +7290,11 @@ class MAVLink_ndido_flight_state_message(MAVLink_message):
         self.setpoint = setpoint
         self.surfaces = surfaces
         self.thrust = thrust
+        self.altitude = altitude
+        self.load_factor = load_factor
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.alpha, self.beta, self.mu, self.airspeed, self.gamma, self.chi, self.p, self.q, self.r, self.pitch, self.setpoint[0], self.setpoint[1], self.setpoint[2], self.surfaces[0], self.surfaces[1], self.surfaces[2], self.surfaces[3], self.surfaces[4], self.surfaces[5], self.thrust, self.setpoint_kind), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.alpha, self.beta, self.mu, self.airspeed, self.gamma, self.chi, self.p, self.q, self.r, self.pitch, self.setpoint[0], self.setpoint[1], self.setpoint[2], self.surfaces[0], self.surfaces[1], self.surfaces[2], self.surfaces[3], self.surfaces[4], self.surfaces[5], self.thrust, self.setpoint_kind, self.altitude, self.load_factor), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -18574,7 +18588,7 @@ class MAVLink(object):
         """
         self.send(self.ndido_vane_angles_encode(time_usec, alpha, beta), force_mavlink1=force_mavlink1)
 
-    def ndido_flight_state_encode(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, setpoint_kind: int, setpoint: Sequence[float], surfaces: Sequence[float], thrust: float) -> MAVLink_ndido_flight_state_message:
+    def ndido_flight_state_encode(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, setpoint_kind: int, setpoint: Sequence[float], surfaces: Sequence[float], thrust: float, altitude: float = 0, load_factor: float = 0) -> MAVLink_ndido_flight_state_message:
         """
         The flow and flight-path angles the controller flew on this period
         (its measured values, from the sensor sample of time_usec),
@@ -18597,11 +18611,13 @@ class MAVLink(object):
         setpoint                  : The period's setpoint: body rates p q r (rad/s), or alpha beta mu (rad), or V (m/s) gamma chi (rad), by setpoint_kind. (type:float)
         surfaces                  : Surface commands, in the vehicle's surface order. [rad] (type:float)
         thrust                    : Thrust command. [N] (type:float)
+        altitude                  : Barometric altitude the controller flew on (the sensor sample's). [m] (type:float)
+        load_factor               : Normal load factor n = -f_z / g from the accelerometer's specific force along body z (FRD). (type:float)
 
         """
-        return MAVLink_ndido_flight_state_message(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, setpoint_kind, setpoint, surfaces, thrust)
+        return MAVLink_ndido_flight_state_message(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, setpoint_kind, setpoint, surfaces, thrust, altitude, load_factor)
 
-    def ndido_flight_state_send(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, setpoint_kind: int, setpoint: Sequence[float], surfaces: Sequence[float], thrust: float, force_mavlink1: bool = False) -> None:
+    def ndido_flight_state_send(self, time_usec: int, alpha: float, beta: float, mu: float, airspeed: float, gamma: float, chi: float, p: float, q: float, r: float, pitch: float, setpoint_kind: int, setpoint: Sequence[float], surfaces: Sequence[float], thrust: float, altitude: float = 0, load_factor: float = 0, force_mavlink1: bool = False) -> None:
         """
         The flow and flight-path angles the controller flew on this period
         (its measured values, from the sensor sample of time_usec),
@@ -18624,9 +18640,11 @@ class MAVLink(object):
         setpoint                  : The period's setpoint: body rates p q r (rad/s), or alpha beta mu (rad), or V (m/s) gamma chi (rad), by setpoint_kind. (type:float)
         surfaces                  : Surface commands, in the vehicle's surface order. [rad] (type:float)
         thrust                    : Thrust command. [N] (type:float)
+        altitude                  : Barometric altitude the controller flew on (the sensor sample's). [m] (type:float)
+        load_factor               : Normal load factor n = -f_z / g from the accelerometer's specific force along body z (FRD). (type:float)
 
         """
-        self.send(self.ndido_flight_state_encode(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, setpoint_kind, setpoint, surfaces, thrust), force_mavlink1=force_mavlink1)
+        self.send(self.ndido_flight_state_encode(time_usec, alpha, beta, mu, airspeed, gamma, chi, p, q, r, pitch, setpoint_kind, setpoint, surfaces, thrust, altitude, load_factor), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -1,0 +1,276 @@
+"""Issue 16: envelope protection in every mode, the recover mode, upset initial conditions and the new metrics.
+
+The flights are the real compiled closed loop (ndido_sim.run), on the design plant unless the truth is the point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.law import envelope_protection as envelope
+from autopilot.law.controller import TL_ENVELOPE, TL_RECOVERED, TL_X_C
+from autopilot.law.parameters import LAW_NAMES, ParameterError, ParameterSet
+from autopilot.scenario import ScenarioError, database_range_deg, load_scenario, parse_scenario, shipped_scenarios
+from autopilot.tracking_metrics import (
+    N_TRUTH,
+    T_ALTITUDE,
+    T_CHI,
+    T_GAMMA,
+    T_MU,
+    T_SPEED,
+    T_TIME,
+    chi_settling_time,
+    max_gamma_error,
+    recovery_figures,
+)
+from gcs.flight_status import FlightStatus, status_line
+from ndido_sim.run import T_NZ, metrics, run_scenario
+from ndido_sim.trajectory_campaign import draw_upsets, upset_scenario
+
+PULL = """
+name = "pull"
+description = "aero-angles alpha 20 deg at 200 m/s: about 8 g by the database"
+vehicle = "full-scale"
+mode = "aero-angles"
+duration_s = 6.0
+[initial]
+speed_m_s = 200.0
+altitude_m = 3000.0
+[[segment]]
+start_s = 0.0
+throttle = "trim"
+[[segment]]
+start_s = 1.0
+alpha_deg = 20.0
+"""
+
+UPSET = """
+name = "inverted-dive"
+description = "Issue 16's recovery test: inverted, 60 m/s, nose 60 deg down"
+vehicle = "full-scale"
+mode = "recover"
+duration_s = 90.0
+[initial]
+speed_m_s = 60.0
+altitude_m = 5000.0
+roll_deg = 180.0
+pitch_deg = -60.0
+alpha_deg = 5.0
+[[segment]]
+start_s = 0.0
+"""
+LOAD_FACTOR_MARGIN_G = 0.2  # issue 16's goal: never above the limit by more than this
+
+
+def _flags(result) -> int:
+    return int(np.bitwise_or.reduce(result.telemetry[:, TL_ENVELOPE].astype(int)))
+
+
+# --- envelope protection ---------------------------------------------------------------------------------
+
+
+def test_an_alpha_command_past_the_load_factor_limit_is_flown_at_the_limit():
+    result = run_scenario(parse_scenario(PULL), "ndi-do", plant="design")
+    assert not result.diverged
+    nz_max = ParameterSet().get("ENV_NZ_MAX")
+    flown = result.truth[150:, T_NZ]  # from 0.5 s after the command
+    assert np.max(flown) <= nz_max + LOAD_FACTOR_MARGIN_G
+    assert np.max(flown) >= nz_max - 0.5  # pulled to the limit, not short of it
+    alpha_c = np.degrees(result.telemetry[100:, TL_X_C])
+    assert np.all(alpha_c < 20.0) and alpha_c[0] < 10.0  # cut, and cut hard at 200 m/s
+    assert _flags(result) & envelope.PROTECT_LOAD_FACTOR
+
+
+def test_the_protection_lifted_flies_the_command_as_given():
+    params = ParameterSet({"ENV_PROTECT": 0})
+    result = run_scenario(
+        parse_scenario(PULL.replace("duration_s = 6.0", "duration_s = 2.0")),
+        "ndi-do",
+        plant="design",
+        parameters=params,
+    )
+    assert _flags(result) == 0
+    assert np.degrees(result.telemetry[-1, TL_X_C]) == pytest.approx(20.0)
+    assert np.max(result.truth[:, T_NZ]) > params.get("ENV_NZ_MAX") + 1.0  # what the protection is for
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_a_shipped_scenario_flies_no_cut_and_the_figures_of_an_unprotected_run(name):
+    """The paper's maneuvers declare the limits they lift, so the protection never changes a paper experiment
+    silently: no cut in any period, and the same figures as with every protection off. The climbing turn lifts
+    nothing: its cuts are the outer loop's own limits, as before."""
+    scenario = load_scenario(name)
+    for law in LAW_NAMES:  # every law: the seven-law study flies them all on the paper's maneuvers
+        protected = run_scenario(scenario, law, plant="design")
+        if scenario.mode in ("trajectory", "recover"):  # the outer loop's own limits, reported as cuts
+            assert _flags(protected) & envelope.PROTECT_ALPHA == 0
+            continue
+        unprotected = run_scenario(scenario, law, plant="design", parameters=ParameterSet({"ENV_PROTECT": 0}))
+        assert _flags(protected) == 0, law
+        assert np.array_equal(protected.states, unprotected.states), law
+
+
+def test_a_limit_outside_its_range_is_refused_and_nothing_changes():
+    params = ParameterSet()
+    for name, value in (("ENV_NZ_MAX", 20.0), ("ENV_ALPHA_MAX", -0.1), ("ENV_VS_FACTOR", 0.5), ("ENV_PROTECT", 16)):
+        before = params.values.copy()
+        with pytest.raises(ParameterError, match=f"{name} = .* outside its range"):
+            params.set(name, value)
+        assert np.array_equal(params.values, before)
+
+
+def test_the_cut_is_said_with_the_limit_it_holds_to():
+    text = envelope.envelope_cut_text(envelope.PROTECT_LOAD_FACTOR | envelope.PROTECT_BANK, ParameterSet())
+    assert text == "command cut to the load-factor limit 4.0 g, bank limit 60 deg"
+
+
+def test_the_watch_line_names_the_cuts():
+    line = status_line(FlightStatus(mode="aero-angles", envelope_cuts=("load-factor",)))
+    assert "cut: load-factor" in line
+    assert "in envelope" in status_line(FlightStatus())
+
+
+# --- recovery --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("plant", ["design", "truth"])
+def test_recover_from_inverted_slow_and_nose_60_down_levels_and_ends_recovered(plant):
+    result = run_scenario(parse_scenario(UPSET), "ndi-do", plant=plant)
+    assert not result.diverged, result.divergence_reason
+    m = metrics(result)
+    assert math.isfinite(m["recovery_time_s"]) and m["recovery_time_s"] < 60.0
+    done = round(m["recovery_time_s"] / 0.01)
+    assert result.telemetry[done, TL_RECOVERED] == 1.0  # the controller says so on that sample
+    assert 0.0 < m["altitude_lost_m"] < 3000.0
+    mu = np.degrees(result.truth[:, T_MU])
+    # Rolled the shorter way: from 180 deg, one direction, never back through inverted.
+    assert abs(mu[done]) <= 10.0
+
+
+def test_an_upset_initial_condition_is_the_state_flown():
+    scenario = parse_scenario(UPSET)
+    result = run_scenario(scenario.__class__(**{**scenario.__dict__, "duration_s": 0.01}), "ndi-do", plant="design")
+    first = result.truth[0]
+    assert first[T_SPEED] == pytest.approx(60.0)
+    assert abs(np.degrees(first[T_MU])) == pytest.approx(180.0, abs=0.5)
+    assert np.degrees(first[T_GAMMA]) == pytest.approx(-55.0, abs=0.5)  # pitch -60 inverted, alpha 5 (upward in earth)
+    assert first[T_ALTITUDE] == pytest.approx(5000.0)
+
+
+@pytest.mark.parametrize(
+    "initial, reason",
+    [
+        ("beta_deg = 50.0", "beta_deg' = 50.0 is outside"),
+        ("alpha_deg = 400.0", "alpha_deg' = 400.0 is outside"),
+        ("p_deg_s = 500.0", "p_deg_s' = 500.0 is outside"),
+        ("roll_deg = 'up'", "roll_deg' must be a finite number"),
+    ],
+)
+def test_an_initial_condition_outside_the_database_is_refused_with_the_reason(initial, reason):
+    text = (
+        UPSET.replace("alpha_deg = 5.0", initial) if "alpha" in initial else UPSET.replace("roll_deg = 180.0", initial)
+    )
+    with pytest.raises(ScenarioError, match=reason):
+        parse_scenario(text)
+
+
+def test_the_database_range_comes_from_its_grid():
+    (alpha_lo, alpha_hi), (beta_lo, beta_hi) = database_range_deg()
+    assert (alpha_lo, alpha_hi) == pytest.approx((-180.0, 180.0))
+    assert (beta_lo, beta_hi) == pytest.approx((-40.0, 40.0))
+
+
+def test_a_rig_scenario_takes_no_free_flight_upset_and_lift_names_are_checked():
+    rig = load_scenario("rig-aoa-pulse")
+    assert rig.upset is None
+    with pytest.raises(ScenarioError, match="the rig takes alpha_deg only"):
+        parse_scenario(
+            'vehicle = "scale-model"\nrig = true\nmode = "aero-angles"\nduration_s = 1.0\n'
+            "[initial]\nroll_deg = 10.0\n[[segment]]\nstart_s = 0.0\n"
+        )
+    with pytest.raises(ScenarioError, match="'lift' must be a list of alpha, load-factor, bank, speed"):
+        parse_scenario(PULL + '[envelope]\nlift = ["g-force"]\n')
+
+
+def test_upset_draws_are_seeded_and_inside_their_ranges():
+    draws = draw_upsets(50, seed=3)
+    assert draws == draw_upsets(50, seed=3) and draws != draw_upsets(50, seed=4)
+    for draw in draws:
+        upset_scenario(draw)  # each parses: inside the database's range
+        assert 60.0 <= draw["speed_m_s"] <= 200.0
+        assert max(abs(draw[k]) for k in ("p_deg_s", "q_deg_s", "r_deg_s")) <= 60.0
+
+
+# --- the metrics on records made to measure --------------------------------------------------------------
+
+
+def _record(n: int, period: float = 0.01) -> np.ndarray:
+    record = np.zeros((n + 1, N_TRUTH))
+    record[:, T_TIME] = np.arange(n + 1) * period
+    return record
+
+
+def test_gamma_error_counts_only_what_leaves_the_band_after_the_bank_is_established():
+    n = 1000
+    record, setpoints = _record(n), np.zeros((n, 3))
+    setpoints[:, 1] = math.radians(-10.0)  # gamma_c
+    record[:, T_GAMMA] = np.linspace(0.0, math.radians(-10.0), n + 1)  # an approach: no error
+    assert max_gamma_error(record, setpoints, 0.01) == pytest.approx(0.0)
+    record[600:, T_GAMMA] = math.radians(5.0)  # the wrong way, by 5 deg
+    assert math.degrees(max_gamma_error(record, setpoints, 0.01)) == pytest.approx(5.0)
+    record[:, T_MU] = np.linspace(0.0, 20.0, n + 1)  # rolling all the time: the bank is never established
+    assert math.isnan(max_gamma_error(record, setpoints, 0.01))
+
+
+def test_chi_settling_is_the_last_time_outside_2_deg_and_nan_if_never_settled():
+    n = 1000
+    record, setpoints = _record(n), np.zeros((n, 3))
+    setpoints[200:, 2] = math.radians(90.0)
+    record[:, T_CHI] = np.clip(np.arange(n + 1) - 200, 0, None) * math.radians(0.2)
+    record[:, T_CHI] = np.minimum(record[:, T_CHI], math.radians(90.0))
+    settled = chi_settling_time(record, setpoints, 0.01)
+    assert settled == pytest.approx((88.0 / 0.2 - 1) * 0.01)  # within 2 deg from 88 deg on
+    record[:, T_CHI] = 0.0
+    assert math.isnan(chi_settling_time(record, setpoints, 0.01))
+
+
+def test_recovery_figures_take_the_first_recovered_period_and_the_lowest_point_before_it():
+    n = 500
+    record, setpoints = _record(n), np.full((n, 3), 200.0)
+    record[:, T_SPEED] = 200.0
+    record[:, T_ALTITUDE] = 5000.0 - np.minimum(np.arange(n + 1), 300)  # descends 300 m, then level
+    record[:300, T_GAMMA] = math.radians(-20.0)
+    done, lost = recovery_figures(record, setpoints)
+    assert done == pytest.approx(record[300, T_TIME])
+    assert lost == pytest.approx(300.0)
+    record[:, T_GAMMA] = math.radians(-20.0)
+    done, lost = recovery_figures(record, setpoints)
+    assert math.isnan(done) and lost == pytest.approx(300.0)
+
+
+# --- as a user calls it ----------------------------------------------------------------------------------
+
+
+def test_ndido_sim_refuses_an_initial_condition_outside_the_database_with_exit_2(tmp_path):
+    from test_sim_cli import ndido_sim
+
+    bad = tmp_path / "bad-upset.toml"
+    bad.write_text(UPSET.replace("alpha_deg = 5.0", "alpha_deg = 5.0\nbeta_deg = 55.0"))
+    done = ndido_sim("run", str(bad), "--json")
+    assert done.returncode == 2
+    assert "beta_deg' = 55.0 is outside [-40.0, 40.0]" in done.stderr and "aero database" in done.stderr
+    assert done.stdout == ""
+
+
+def test_ndido_sim_run_reports_the_recovery_figures(tmp_path):
+    from test_sim_cli import ndido_sim
+
+    done = ndido_sim("run", "upset-inverted-dive", "--plant", "design", "--json")
+    assert done.returncode == 0, done.stderr
+    import json
+
+    m = json.loads(done.stdout)["metrics"]
+    assert m["recovery_time_s"] > 0.0 and m["altitude_lost_m"] > 0.0 and m["max_load_factor_g"] > 1.0
