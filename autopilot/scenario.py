@@ -309,6 +309,8 @@ def _upset(initial: dict, rig: bool, where: str) -> Upset | None:
     rates = [_number(initial, k, where, 0.0, -UPSET_RATE_LIMIT_DEG_S, UPSET_RATE_LIMIT_DEG_S) for k in UPSET_RATE_KEYS]
     roll = _number(initial, "roll_deg", where, 0.0, -180.0, 180.0)
     pitch = _number(initial, "pitch_deg", where, alpha, -90.0, 90.0)
+    if not -90.0 <= pitch <= 90.0:
+        raise ScenarioError(f"{where}: 'pitch_deg' defaults to alpha_deg = {alpha:g}, outside [-90, 90]: give it")
     heading = _number(initial, "heading_deg", where, 0.0, -360.0, 360.0)
     return Upset(*map(math.radians, (roll, pitch, heading, *rates, alpha, beta)))
 
@@ -356,7 +358,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         lift=_lift(data, source),
         upset=_upset(initial, rig, f"{source} [initial]"),
         course_bound_deg=_number(
-            tracking, "course_bound_deg", f"{source} [tracking]", default=DEFAULT_COURSE_BOUND_DEG, lo=0.0, hi=360.0
+            tracking, "course_bound_deg", f"{source} [tracking]", default=DEFAULT_COURSE_BOUND_DEG, lo=1.0, hi=360.0
         ),
     )
 

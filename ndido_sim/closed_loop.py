@@ -80,7 +80,8 @@ N_REACH = 3
 def speed_rate_range(x, xdot, P):
     """(slowest, fastest) dV/dt (m/s^2) the thrust range gives at this state: the present dV/dt (xdot's, body-frame
     velocity derivatives, whose norm's rate is V_dot) with the thrust moved to its minimum or maximum along the
-    velocity (T cos(alpha) cos(beta) / m, cos(alpha) cos(beta) = u / V)."""
+    velocity (T cos(alpha) cos(beta) / m, cos(alpha) cos(beta) = u / V). Ground-relative: the airspeed's in still
+    air, as the campaigns fly."""
     u, v, w = x[X_VEL], x[X_VEL + 1], x[X_VEL + 2]
     speed = max(math.sqrt(u * u + v * v + w * w), 1.0)
     v_dot = (u * xdot[X_VEL] + v * xdot[X_VEL + 1] + w * xdot[X_VEL + 2]) / speed

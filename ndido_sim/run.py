@@ -104,7 +104,7 @@ def truth_channels(states, environment, P, tables, out):
     """Airspeed, flow and flight-path angles, rates, Euler attitude, altitude and load factor of each logged state.
 
     The load factor is n = -f_z / g, f_z = w_dot + p v - q u - g R_33 the specific force along body z: the
-    forces depend on the state's own surface positions and thrust, so the state alone gives it."""
+    forces depend on the state's own surface positions and thrust, so the state alone gives it (NaN on the rig)."""
     xdot, coeffs, command = np.zeros(N_STATE), np.zeros(6), np.zeros(N_COMMAND)
     for k in range(out.shape[0]):
         x = states[k]
@@ -125,6 +125,8 @@ def truth_channels(states, environment, P, tables, out):
         r33 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3  # the body-to-NED DCM's (3, 3) element
         g = P[vp.P_GRAVITY]
         row[T_NZ] = -(xdot[X_VEL + 2] + x[X_RATE] * v - x[X_RATE + 1] * u - g * r33) / g
+        if P[vp.P_RIG] > 0.5:
+            row[T_NZ] = math.nan  # the support carries the load: no flight load factor on the rig
 
 
 def trim_for(scenario: Scenario) -> Trim:

@@ -73,6 +73,8 @@ PERCENTILES = (50.0, 95.0)
 
 def _check_laws(laws: Iterable[str]) -> tuple[str, ...]:
     laws = tuple(laws)
+    if len(set(laws)) != len(laws):
+        raise UsageError(f"--laws: {','.join(laws)} names a law twice; give each once")
     unknown = [law for law in laws if law not in LAW_NAMES]
     if unknown or not laws:
         raise UsageError(
@@ -286,6 +288,8 @@ def upsets(
     laws = _check_laws(laws)
     if not 1 <= runs <= 100_000:
         raise UsageError(f"--runs {runs}: give 1..100000 runs")
+    if not 0 <= seed < 2**63:
+        raise UsageError(f"--seed {seed}: give a whole number from 0 to 2^63 - 1")
     draws = draw_upsets(runs, seed)
     tasks = [(law, k, draw, plant) for law in laws for k, draw in enumerate(draws)]
     start = time.perf_counter()
@@ -447,6 +451,12 @@ def report_section(steps: dict, upset_runs: dict) -> str:
     grid = steps["grid"]
     speeds = ", ".join(f"{v:g}" for v in grid["start_speeds_m_s"])
     runs = next(iter(upset_runs["laws"].values()))["runs"]
+    met = [law for law, s in upset_runs["laws"].items() if s["meets_goal"]]
+    verdict = (
+        f"The {RECOVERY_GOAL:.0%} goal holds for {', '.join(met)}."
+        if met
+        else f"The {RECOVERY_GOAL:.0%} goal does not hold."
+    )
     return f"""
 Issue 16's campaigns, on the {steps["plant"]["plant"]} plant, perfect sensors. The paper flies none of them: its
 abstract and conclusions name autonomous upset recovery as the law's purpose, and these figures ask whether our
@@ -462,11 +472,11 @@ diverged. Metrics as defined in docs/control-laws.md, "Trajectory metrics".
 
 {chr(10).join(goal_rows)}
 
-Steps not flown, by their climb and start speed: {failures}; {climbing} of the {len(failed)} climb at
-+20 deg. A climbing turn at the 60 deg bank limit needs about 2 g, at 12-20 deg of alpha from 120-150 m/s, where
-this directionally unstable airframe (docs/model.md) departs in yaw with the surfaces saturated. The load
-factor measured on the truth plant exceeds the 4 g of the protection in the pull-outs by the design model's
-error: the cut is feedforward.
+Steps not flown, by their climb and start speed: {failures}; {climbing} of the {len(failed)} climb. In the full
+campaign most failures are climbing turns at 120-150 m/s: at the 60 deg bank limit they need about 2 g, at 12-20
+deg of alpha, where this directionally unstable airframe (docs/model.md) departs in yaw with the surfaces
+saturated. The load factor measured on the truth plant exceeds the protection's {limit:g} g in the pull-outs by
+the design model's error: the cut is feedforward.
 
 **Upsets** (`ndido-sim sweep upsets --runs {runs} --seed {upset_runs["seed"]}`).
 Uniform draws of {draws}, at {upset_runs["altitude_m"]:g} m, flown {upset_runs["duration_s"]:g} s in the recover
@@ -475,7 +485,7 @@ mode. Recovered: the recovery test of docs/control-laws.md held (wings level, ga
 
 {chr(10).join(upset_rows)}
 
-The goal does not hold. Most unrecovered upsets depart laterally within seconds, at every speed: the
+{verdict} In the full campaign most unrecovered upsets depart laterally within seconds, at every speed: the
 same initial conditions flown in HOLD depart the same way, so it is the law's response to the initial body
 rates (a yaw rate of 25 deg/s with 5 deg of sideslip is enough), not the recovery's sequencing.
 docs/control-laws.md, "Upset recovery", gives what we changed, what we did not, and why.

@@ -782,7 +782,7 @@ RECOVERY_BUDGET_S = 90.0  # the upset campaign's flight time (ndido_sim.trajecto
 
 
 def test_an_alpha_command_past_the_load_factor_limit_is_cut_said_once_and_recover_ends_in_hold(sitl: Sitl) -> None:
-    """Issue 16: aero-angles alpha 20 deg at 200 m/s would pull about 8 g; it is flown at ENV_NZ_MAX, a STATUSTEXT
+    """Issue 16: aero-angles alpha 20 deg at 200 m/s would pull about 11 g; it is flown at ENV_NZ_MAX, a STATUSTEXT
     says so once, NDIDO_OBSERVER carries the flag; a limit out of range is refused; RECOVER ends in HOLD."""
     from ndido_sim.trajectory_campaign import UPSET_DURATION_S
 

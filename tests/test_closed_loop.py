@@ -78,6 +78,8 @@ def test_every_law_flies_every_scenario_to_finite_metrics(name, law):
             assert math.isnan(value), f"{key}: NaN expected"
         elif key in NOT_REACHED_IS_NAN:  # the paper's law gets there on every shipped scenario
             assert math.isfinite(value) or law != "ndi-do", f"{name}/{law}: {key} = {value}"
+        elif key == "max_load_factor_g" and result.scenario.rig:
+            assert math.isnan(value)  # the support carries the load
         else:
             assert math.isfinite(value), f"{name}/{law}: {key} = {value}"
     for key in (k for k in m if k.startswith("saturation_")):

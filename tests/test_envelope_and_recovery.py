@@ -32,7 +32,7 @@ from ndido_sim.trajectory_campaign import draw_upsets, upset_scenario
 
 PULL = """
 name = "pull"
-description = "aero-angles alpha 20 deg at 200 m/s: about 8 g by the database"
+description = "aero-angles alpha 20 deg at 200 m/s: 10.7 g by the design model"
 vehicle = "full-scale"
 mode = "aero-angles"
 duration_s = 6.0
@@ -97,17 +97,21 @@ def test_the_protection_lifted_flies_the_command_as_given():
     assert np.max(result.truth[:, T_NZ]) > params.get("ENV_NZ_MAX") + 1.0  # what the protection is for
 
 
-@pytest.mark.parametrize("name", shipped_scenarios())
-def test_a_shipped_scenario_flies_no_cut_and_the_figures_of_an_unprotected_run(name):
+LIFTING = tuple(name for name in shipped_scenarios() if load_scenario(name).lift)
+
+
+def test_the_paper_maneuvers_are_the_scenarios_that_lift_protections():
+    assert set(LIFTING) == {"cobra", "split-s", "rig-aoa-pulse", "tunnel-aoa-pulse", "aoa-pulse"}
+
+
+@pytest.mark.parametrize("name", LIFTING)
+def test_a_lifting_scenario_flies_no_cut_and_the_figures_of_an_unprotected_run(name):
     """The paper's maneuvers declare the limits they lift, so the protection never changes a paper experiment
-    silently: no cut in any period, and the same figures as with every protection off. The climbing turn lifts
-    nothing: its cuts are the outer loop's own limits, as before."""
+    silently: under every law (the seven-law study flies them all), no cut in any period, and the very states of
+    a run with every protection off."""
     scenario = load_scenario(name)
-    for law in LAW_NAMES:  # every law: the seven-law study flies them all on the paper's maneuvers
+    for law in LAW_NAMES:
         protected = run_scenario(scenario, law, plant="design")
-        if scenario.mode in ("trajectory", "recover"):  # the outer loop's own limits, reported as cuts
-            assert _flags(protected) & envelope.PROTECT_ALPHA == 0
-            continue
         unprotected = run_scenario(scenario, law, plant="design", parameters=ParameterSet({"ENV_PROTECT": 0}))
         assert _flags(protected) == 0, law
         assert np.array_equal(protected.states, unprotected.states), law
@@ -148,6 +152,16 @@ def test_recover_from_inverted_slow_and_nose_60_down_levels_and_ends_recovered(p
     mu = np.degrees(result.truth[:, T_MU])
     # Rolled the shorter way: from 180 deg, one direction, never back through inverted.
     assert abs(mu[done]) <= 10.0
+
+
+def test_the_recoverys_roll_first_hold_is_not_reported_as_an_envelope_cut():
+    """Inverted, the pull is held to 1 g until the wings are level (recovery.pull_limit): the recovery's own
+    sequencing, not the load-factor protection, so no load-factor cut is flagged while |mu| > 30 deg."""
+    result = run_scenario(parse_scenario(UPSET), "ndi-do", plant="design")
+    banked = np.abs(result.truth[:-1, T_MU]) > math.radians(30.0)
+    flags = result.telemetry[:, TL_ENVELOPE].astype(int)
+    assert banked.any()
+    assert not np.any(flags[banked] & envelope.PROTECT_LOAD_FACTOR)
 
 
 def test_an_upset_initial_condition_is_the_state_flown():
@@ -274,3 +288,30 @@ def test_ndido_sim_run_reports_the_recovery_figures(tmp_path):
 
     m = json.loads(done.stdout)["metrics"]
     assert m["recovery_time_s"] > 0.0 and m["altitude_lost_m"] > 0.0 and m["max_load_factor_g"] > 1.0
+
+
+def test_the_campaigns_refuse_bad_arguments_before_flying():
+    from ndido_sim.errors import UsageError
+    from ndido_sim.trajectory_campaign import trajectory_steps, upsets
+
+    with pytest.raises(UsageError, match="--seed -1"):
+        upsets(runs=1, seed=-1, progress=False)
+    with pytest.raises(UsageError, match="names a law twice"):
+        trajectory_steps(("ndi", "ndi"), progress=False)
+    with pytest.raises(UsageError, match="unknown law"):
+        upsets(("pid",), runs=1, progress=False)
+
+
+def test_a_same_target_resent_is_said_once_and_a_new_one_again():
+    from autopilot.law.controller import MODE_AERO_ANGLES
+    from autopilot.vehicle.flight_control import FlightControl
+    from sitl_plant.aircraft.vehicle import load_vehicle
+
+    flight = FlightControl(load_vehicle("full-scale"), ParameterSet())
+    flight.set_target(MODE_AERO_ANGLES, 0.35, 0.0, 0.0, 1000.0)
+    flight.telemetry[TL_ENVELOPE] = envelope.PROTECT_LOAD_FACTOR  # as a step that cut it
+    assert flight.new_envelope_cuts() == envelope.PROTECT_LOAD_FACTOR
+    flight.set_target(MODE_AERO_ANGLES, 0.35, 0.0, 0.0, 1000.0)  # the GCS re-sends it
+    assert flight.new_envelope_cuts() == 0
+    flight.set_target(MODE_AERO_ANGLES, 0.30, 0.0, 0.0, 1000.0)
+    assert flight.new_envelope_cuts() == envelope.PROTECT_LOAD_FACTOR

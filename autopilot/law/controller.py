@@ -320,9 +320,10 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     s_c = work[_W_ENV + 1, :3]
     if mode == MODE_TRAJECTORY or mode == MODE_RECOVER:  # noqa: SIM109 (numba: no tuple membership here)
         s_c[0], s_c[1], s_c[2] = setpoint[0], setpoint[1], setpoint[2]
+        nz_protected = env_limits[1]
         if mode == MODE_RECOVER:
             s_c[1], s_c[2] = 0.0, chi  # level, on the course flown: no lateral demand (recovery)
-            env_limits[1] = min(env_limits[1], pull_limit(mu, params[prm.ENV_NZ_MAX]))  # roll first, then pull
+            env_limits[1] = min(nz_protected, pull_limit(mu, params[prm.ENV_NZ_MAX]))  # roll first, then pull
         if s_c[0] < speed_floor:
             s_c[0] = speed_floor
             cuts |= envelope.PROTECT_SPEED
@@ -352,7 +353,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
         )
         if alpha_cut:
             cuts |= envelope.PROTECT_ALPHA
-        if load_cut:
+        if load_cut and env_limits[1] >= nz_protected:  # the recovery's roll-first hold is not the envelope's
             cuts |= envelope.PROTECT_LOAD_FACTOR
         if bank_cut:
             cuts |= envelope.PROTECT_BANK

@@ -11,10 +11,11 @@ ENV_NZ_MAX, ENV_MU_MAX and ENV_VS_FACTOR (docs/control-laws.md, "Envelope protec
 - rates: q_c is cut so that alpha approaches ENV_ALPHA_MAX at the middle loop's alpha bandwidth, and to the
   pitch rate of a steady pull at ENV_NZ_MAX; p_c so that mu approaches ENV_MU_MAX at its bandwidth.
 - trajectory and recover: the outer loop's own normal-acceleration and bank limits (outer_loop), with
-  alpha_c within ENV_ALPHA_MAX.
-- every free-flight mode: below V_min = ENV_VS_FACTOR x the 1 g stall speed the thrust command is the
-  engine's maximum (Airbus's alpha floor gives TOGA thrust); the trajectory and recover modes never
-  command a speed below V_min, and below it give up the climb for the speed (sustainable_climb).
+  alpha_c within min(ENV_ALPHA_MAX, the lift curve's front side); they never command a speed below
+  V_min = ENV_VS_FACTOR x the 1 g stall speed, and below it give up the climb for the speed
+  (sustainable_climb).
+- rates and aero-angles: below V_min the thrust command is the engine's maximum (Airbus's alpha floor gives
+  TOGA thrust).
 On the rig the support carries the load and holds the speed: only the alpha limit applies there.
 """
 

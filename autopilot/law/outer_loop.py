@@ -156,7 +156,8 @@ def outer_loop(s_c, flown, rho, alpha_prev, surfaces, omegas, limits, turn, P, t
     alpha_c = solve_alpha_command(
         alpha_prev, qs, longitudinal, normal, alpha_max, surfaces, P, tables, coeffs, iterations
     )
-    alpha_cut = alpha_max < ALPHA_MAX_RAD and alpha_c >= alpha_max
+    alpha_cut = alpha_max <= ALPHA_MAX_RAD and alpha_c >= alpha_max  # at the protection's limit (its default is
+    # the front side's end: past it the wing gives less, so the solve never asks for more than min(both))
     _, drag = lift_drag(alpha_c, qs, surfaces, P, tables, coeffs)
     thrust = (longitudinal + drag) / math.cos(alpha_c)  # Eq. 31 (beta_c = 0)
     out[0] = alpha_c

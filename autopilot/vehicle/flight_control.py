@@ -80,6 +80,7 @@ class FlightControl:
         self.values[:] = self.params.values
         for index, value in self.scenario_overrides.items():
             self.values[index] = value
+        self._announced_cuts = 0  # a new limit, or a lifted one, may cut the command differently
 
     def set_scenario_overrides(self, surface_mask: int | None, lifted: Callable[[int], int] | None = None) -> None:
         """A maneuver's surface set (its scenario's `surfaces`) and lifted protections (`lifted(ENV_PROTECT)`,
@@ -132,9 +133,11 @@ class FlightControl:
         """Setpoint of one controller mode (rad/s | rad | m/s, rad, rad; thrust N where the mode uses it)."""
         if mode != self.mode:
             self._enter_mode(mode)
+            self._announced_cuts = 0
+        elif (a, b, c, thrust) != tuple(self.setpoint.tolist()):
+            self._announced_cuts = 0  # a new target may be cut again; the same one re-sent is said once
         self.setpoint[0], self.setpoint[1], self.setpoint[2] = a, b, c
         self.setpoint[SP_THRUST] = thrust
-        self._announced_cuts = 0
 
     def set_setpoint_row(self, mode: int, row: np.ndarray) -> None:
         """A maneuver period's row, copied bit for bit from Scenario.setpoints."""
