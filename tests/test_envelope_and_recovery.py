@@ -315,3 +315,26 @@ def test_a_same_target_resent_is_said_once_and_a_new_one_again():
     assert flight.new_envelope_cuts() == 0
     flight.set_target(MODE_AERO_ANGLES, 0.30, 0.0, 0.0, 1000.0)
     assert flight.new_envelope_cuts() == envelope.PROTECT_LOAD_FACTOR
+
+
+@pytest.mark.parametrize("action", ["hold", "recover"])
+def test_the_gcs_lost_failsafe_flies_its_chosen_action_then_the_trim(action):
+    """FS_GCS_ACTION: hold flies the wings-level trim at once; recover flies the recover mode first, still
+    reported FAILSAFE, and the trim once recovered."""
+    from autopilot.law.controller import MODE_AERO_ANGLES, MODE_RECOVER
+    from autopilot.vehicle import commander as modes
+    from autopilot.vehicle.envelope import Envelope
+    from autopilot.vehicle.flight_control import FlightControl
+    from autopilot.vehicle.vehicle_config import VehicleConfig
+
+    config = VehicleConfig.load("full-scale")
+    params = ParameterSet({"FS_GCS_ACTION": ("hold", "recover").index(action)})
+    flight = FlightControl(config.airframe, params)
+    commander = modes.Commander(flight, Envelope.for_vehicle(config), config.trim(config.default))
+    commander.enter_failsafe(modes.FailsafeCause.GCS_LOST)
+    assert commander.custom_mode == modes.FAILSAFE
+    assert flight.mode == (MODE_RECOVER if action == "recover" else MODE_AERO_ANGLES)
+    if action == "recover":
+        assert "FAILSAFE flies the wings-level trim" in commander.recovery_done()
+        assert (commander.custom_mode, flight.mode) == (modes.FAILSAFE, MODE_AERO_ANGLES)
+        assert flight.setpoint[0] == pytest.approx(commander.trim.alpha_rad)
