@@ -30,7 +30,7 @@ def shipped_run(name: str, law: str, aero_moment_delta: float = 0.0) -> RunResul
     return run_scenario(load_scenario(name), law, aero_moment_delta=aero_moment_delta, plant="design")
 
 
-def test_all_seven_scenarios_are_shipped():
+def test_all_eight_scenarios_are_shipped():
     assert set(shipped_scenarios()) == {
         "aoa-pulse",
         "climbing-turn",
@@ -39,6 +39,7 @@ def test_all_seven_scenarios_are_shipped():
         "split-s",
         "tunnel-aoa-pulse",
         "upset-inverted-dive",
+        "upset-nose-high-slow",
     }
 
 
