@@ -132,7 +132,7 @@ def tracking_metrics(
     for c, ((name, degrees), column) in enumerate(zip(CHANNELS[mode], CHANNEL_COLUMNS[mode], strict=True)):
         error = end_of_period[:, column] - setpoints[:, c]
         if column in WRAPPED_COLUMNS:
-            error = (error + math.pi) % (2 * math.pi) - math.pi
+            error = _wrapped(error)
         out["rmse_" + name] = math.degrees(_rmse(error)) if degrees else _rmse(error)
     out["peak_p_deg_s"] = math.degrees(_max(np.abs(record[:, T_P])))
     out["peak_q_deg_s"] = math.degrees(_max(np.abs(record[:, T_Q])))

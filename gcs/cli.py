@@ -241,11 +241,6 @@ def cmd_mode(args: argparse.Namespace, session: Session) -> int:
     return EXIT_OK
 
 
-def cmd_recover(args: argparse.Namespace, session: Session) -> int:
-    args.name = "recover"
-    return cmd_mode(args, session)
-
-
 def cmd_law(args: argparse.Namespace, session: Session) -> int:
     session.connect().command(mavlink.MAV_CMD_NDIDO_SET_LAW, LAW_CODES[args.name])
     log(f"law {args.name}")
@@ -395,7 +390,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="upset recovery: unload and roll wings level the shorter way, pull the nose to the horizon within the "
         "load-factor limit, recover the trim speed, then HOLD (the same as 'mode recover')",
     )
-    s.set_defaults(func=cmd_recover)
+    s.set_defaults(
+        func=_simple_command(
+            mavlink.MAV_CMD_DO_SET_MODE,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            MODE_CODES["recover"],
+            done="mode recover",
+        )
+    )
     s = sub.add_parser("law", help="set the control law")
     s.add_argument("name", choices=tuple(LAW_CODES))
     s.set_defaults(func=cmd_law)

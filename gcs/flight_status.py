@@ -14,17 +14,16 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from autopilot.law.envelope_protection import PROTECTION_NAMES
 from gcs.vehicle_names import LAW_NAMES, MODE_NAMES
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.identities import AUTOPILOT_COMPONENT, AUTOPILOT_SYSTEM
 from sitl_plant.aircraft.vehicle import GRAVITY_M_S2
 
 FAILSAFE_MODE = next(code for code, name in MODE_NAMES.items() if name == "failsafe")
-ENVELOPE_FLAGS = (  # NDIDO_SATURATION_FLAGS' envelope bits, named as scenario files lift them
-    (mavlink.NDIDO_SATURATION_ENVELOPE_ALPHA, "alpha"),
-    (mavlink.NDIDO_SATURATION_ENVELOPE_LOAD_FACTOR, "load-factor"),
-    (mavlink.NDIDO_SATURATION_ENVELOPE_BANK, "bank"),
-    (mavlink.NDIDO_SATURATION_ENVELOPE_SPEED, "speed"),
+# NDIDO_SATURATION_FLAGS' envelope bits, named as scenario files lift them (envelope_protection's names).
+ENVELOPE_FLAGS = tuple(
+    (getattr(mavlink, "NDIDO_SATURATION_ENVELOPE_" + name.upper().replace("-", "_")), name) for name in PROTECTION_NAMES
 )
 
 

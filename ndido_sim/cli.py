@@ -22,7 +22,7 @@ from autopilot.law.parameters import LAW_NAMES, ParameterError, ParameterSet
 from autopilot.scenario import SENSOR_MODELS, ScenarioError, load_scenario, shipped_scenarios
 from autopilot.tracking_metrics import PER_SURFACE, format_metrics
 from ndido_process.cli_arguments import finite_number
-from ndido_sim import law_tuning, montecarlo, reproduce, sweeps
+from ndido_sim import law_tuning, montecarlo, reproduce, sweeps, trajectory_campaign
 from ndido_sim.errors import EXIT_BAD_INPUT, UsageError
 from ndido_sim.plant_options import PlantChoice, add_plant_arguments, plant_choice
 from sitl_plant.aircraft.vehicle import VEHICLE_NAMES, VehicleError, load_vehicle
@@ -82,8 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_flight_options(compare)
     compare.set_defaults(handler=run_compare)
-    for module in (sweeps, montecarlo, reproduce, law_tuning):  # the subcommands that live in their own modules
+    for module in (montecarlo, reproduce, law_tuning):  # the subcommands that live in their own modules
         module.add_subcommand(sub)
+    trajectory_campaign.add_parsers(sweeps.add_subcommand(sub))  # issue 16's campaigns are sweeps too
     return parser
 
 

@@ -53,7 +53,6 @@ from autopilot.law.controller import CONTROL_PERIOD_S
 from autopilot.law.parameters import LAW_NAMES, TABLE, ParameterSet
 from autopilot.scenario import CHANNELS, Scenario, load_scenario
 from ndido_process.cli_arguments import finite_number
-from ndido_sim import trajectory_campaign
 from ndido_sim.errors import UsageError
 from ndido_sim.plant_options import TRUTH_PLANT, PlantChoice, add_plant_arguments, plant_choice
 from ndido_sim.run import (
@@ -635,8 +634,9 @@ def _common(parser: argparse.ArgumentParser, scenario: str, span: tuple[float, f
     add_plant_arguments(parser)
 
 
-def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register `sweep` (aero-moment, mass-inertia, indi-filter) on ndido-sim's subparsers."""
+def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """Register `sweep` (aero-moment, mass-inertia, indi-filter) on ndido-sim's subparsers; returns its kinds, on
+    which trajectory_campaign adds its own."""
 
     sweep = subparsers.add_parser(
         "sweep",
@@ -678,5 +678,4 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     _common(indi, "rig-aoa-pulse", None)
     indi.add_argument("--taus", type=_taus, help="comma-separated time constants, s")
     indi.set_defaults(handler=run_indi_filter)
-    trajectory_campaign.add_parsers(kinds)
-    return sweep
+    return kinds

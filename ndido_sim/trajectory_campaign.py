@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import math
 import sys
 import time
@@ -38,6 +37,7 @@ from ndido_sim.errors import UsageError
 from ndido_sim.montecarlo import wilson_interval
 from ndido_sim.plant_options import TRUTH_PLANT, PlantChoice, add_plant_arguments, plant_choice
 from ndido_sim.run import RunResult, metrics, run_scenario
+from ndido_sim.sweeps import _finite_or_none, _print
 
 DEFAULT_LAWS = ("ndi", "ndi-do")
 START_SPEEDS_M_S = (120.0, 150.0, 200.0)
@@ -81,10 +81,6 @@ def _check_laws(laws: Iterable[str]) -> tuple[str, ...]:
             f"--laws: unknown law(s) {', '.join(unknown) or '(none given)'}; choose from {', '.join(LAW_NAMES)}"
         )
     return laws
-
-
-def _finite_or_none(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
 
 
 def step_scenario(speed: float, d_speed: float, d_gamma: float, d_chi: float) -> Scenario:
@@ -341,11 +337,6 @@ def format_upsets(document: dict) -> str:
             f" p95 {_figure(s['altitude_lost_m']['p95'], '.0f')} m"
         )
     return "\n".join(lines)
-
-
-def _print(document: dict, as_json: bool, formatter: Callable[[dict], str]) -> int:
-    print(json.dumps(document, indent=2, allow_nan=False) if as_json else formatter(document))
-    return 0
 
 
 def _laws(text: str) -> tuple[str, ...]:

@@ -33,6 +33,7 @@ from autopilot.law.controller import (
     initial_state,
     make_workspace,
 )
+from autopilot.law.envelope_protection import PROTECT_ALPHA, PROTECTION_NAMES
 from autopilot.law.parameters import ParameterSet
 from mavlink_bridge.generated import ndido as mavlink
 from sitl_plant.aero.aero_database import load_aero_database
@@ -42,8 +43,14 @@ from sitl_plant.models.equations_of_motion import N_COMMAND
 from sitl_plant.sensors import N_SENSORS, S_AIRSPEED, S_ALTITUDE, S_QUAT
 
 _EPS = 1e-9
-# NDIDO_SATURATION_ENVELOPE_* are the envelope protection's cut bits (envelope_protection.PROTECT_*) shifted up by this.
-ENVELOPE_FLAG_SHIFT = 8
+# NDIDO_SATURATION_ENVELOPE_* are the envelope protection's cut bits (envelope_protection.PROTECT_*) shifted up, in
+# the same order: the shift follows from the dialect, and the two are checked to agree.
+ENVELOPE_FLAG_SHIFT = mavlink.NDIDO_SATURATION_ENVELOPE_ALPHA.bit_length() - PROTECT_ALPHA.bit_length()
+if any(
+    getattr(mavlink, "NDIDO_SATURATION_ENVELOPE_" + name.upper().replace("-", "_")) != bit << ENVELOPE_FLAG_SHIFT
+    for name, bit in PROTECTION_NAMES.items()
+):
+    raise ImportError("the dialect's NDIDO_SATURATION_ENVELOPE_* and envelope_protection.PROTECT_* disagree")
 
 
 class FlightControl:
