@@ -54,7 +54,9 @@ from autopilot.vehicle.gcs_budget import GCS_DATAGRAMS_PER_PERIOD, GCS_SECONDS_P
 from autopilot.vehicle.service import HEARTBEAT_PERIOD_S, IDLE_WAIT_S
 from mavlink_bridge.generated import ndido as mavlink
 
-pytestmark = pytest.mark.xdist_group("fuzz-links")
+# alone: these measure the vehicle's rate against the wall clock, a share of the machine. The Makefile runs them
+# after the parallel suite, so that our own other tests are not the load they measure (pyproject.toml).
+pytestmark = [pytest.mark.xdist_group("fuzz-links"), pytest.mark.alone]
 FLOODER = Path(__file__).resolve().parent / "link_fuzz.py"
 PHASE_S = 3.0
 FLOOD_RATE = 30_000  # datagrams/s: the issue's flood (one Python process sends up to ~150 000/s here)
@@ -148,6 +150,11 @@ class Observed:
         i = np.flatnonzero(first)[np.argmin((w - s)[first])]
         j = np.flatnonzero(last)[np.argmin((w - s)[last])]
         return 100.0 * (s[j] - s[i]) / (w[j] - w[i])
+
+    def periods_flown(self) -> int:
+        """Control periods the autopilot flew over the observation: its clock's advance in periods."""
+        s = [f[1] for f in self.flight]
+        return round((s[-1] - s[0]) / 1e6 / CONTROL_PERIOD_S)
 
     def max_heartbeat_gap(self, start: float, end: float) -> float:
         return float(np.max(np.diff([start, *self.heartbeats, end])))
@@ -419,12 +426,15 @@ def test_plant_link_garbage_and_extreme_sensors(sitl: Sitl) -> None:
     assert_realtime_rate(hz, before, after, "plant junk")
     assert after.errors_count2 > before.errors_count2  # the plant's bad packets are counted
     assert after.errors_count4 > before.errors_count4  # and its non-finite ticks (not flown)
-    # Every tick the plant sent between its junk is answered (but the few still in flight at the end). Counted
-    # against the ticks sent, not 100 Hz of wall time: this plant is a thread of the test process, which a loaded
-    # machine can slow below its rate (96 ticks in 3 s was seen).
+    # Every tick the autopilot flew between the junk is answered (but the few still in flight at the end). A
+    # realtime autopilot flies one period on the latest data: a period it lost (an overrun, counted above) or two
+    # ticks in one period (this plant is a thread of the test process, which a loaded machine delays and which then
+    # catches up) leaves a tick superseded, not answered. So the answers are counted against the fewer of the ticks
+    # sent and the periods flown, never against 100 Hz of wall time (96 ticks in 3 s was seen).
     ticks = plant.exchanges - ticks0
     assert ticks > 0 and plant.junk_sent > 0
-    assert plant.controls - controls0 >= 0.9 * ticks
+    answerable = min(ticks, seen.periods_flown())
+    assert plant.controls - controls0 >= 0.9 * answerable, f"{plant.controls - controls0} answers to {answerable}"
     assert plant.bad_controls == bad0  # never a non-finite or out-of-range command to the surfaces
     assert math.isfinite(hz)
 
