@@ -48,8 +48,8 @@ sim-demo: $(STAMP)
 	@echo "Figures and a time history: runs/sim-demo/ (cobra.png, cobra-moments-plus-30pct.png, rig-aoa-pulse.png/.csv,"
 	@echo "tunnel-aoa-pulse.png, cobra-design-plant.png: the truth plant, and the design model for comparison)"
 
-## test: lint, format check, then the whole test suite: in parallel, then the tests marked alone (they measure the
-## vehicle's rate against the wall clock, so no other test of ours may load the machine meanwhile)
+## test: lint, format check, then the whole test suite: in parallel, then the tests marked alone
+##       (they measure the vehicle's rate against the wall clock: no other test of ours loads the machine meanwhile)
 test: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/ruff check .

@@ -468,8 +468,8 @@ campaign most failures are climbing turns at 120-150 m/s: at the 60 deg bank lim
 deg of alpha, where this directionally unstable airframe (docs/model.md) departs in yaw with the surfaces
 saturated. The load factor measured on the truth plant exceeds the protection's {limit:g} g in the pull-outs by
 the design model's error: the cut is feedforward. ndi-do's worst gamma errors are decelerations to 70 m/s, where
-it oscillates in pitch (alpha up to 38 deg) without tripping a bound: docs/control-laws.md, "Upset recovery",
-gives the speeds where it does and ndi does not.
+it oscillates in pitch (alpha up to 38 deg) without tripping a bound: docs/control-laws.md, "Disturbance observer",
+gives the speeds where each law oscillates.
 
 **Upsets** (`ndido-sim sweep upsets --runs {runs} --seed {upset_runs["seed"]}`).
 Uniform draws of {draws}, at {upset_runs["altitude_m"]:g} m, flown {upset_runs["duration_s"]:g} s in the recover

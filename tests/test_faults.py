@@ -253,6 +253,29 @@ def _controls_ok(controls: list[list[float]]) -> tuple[bool, float]:
     return bool(np.isfinite(c).all()), float(np.max(np.abs(c))) if c.size else math.nan
 
 
+def test_a_sample_gap_is_counted_lost_and_a_jump_past_the_failsafe_timeout_is_a_new_baseline() -> None:
+    """Gaps in HIL_SENSOR's time_usec count as samples lost, up to the plant-lost timeout: a longer silence would
+    have been a failsafe, so a jump past it (a junk 2**64 - 1 us once reported 1.7e17 lost) is a new baseline."""
+    from autopilot.vehicle.plant_data import PlantData
+    from sitl_plant.sensors import SAMPLE_PERIOD_US
+
+    state = PlantData()
+
+    def tick(time_usec: int) -> None:
+        msg = mavlink.MAVLink_hil_sensor_message(time_usec, *([0.0] * 13), 0x1E3F)
+        state.update(msg, 0.0)
+
+    within = round(PLANT_TIMEOUT_S * 1e6) // SAMPLE_PERIOD_US  # the longest gap still counted, in samples
+    times = [0, SAMPLE_PERIOD_US, 4 * SAMPLE_PERIOD_US]  # two lost
+    times.append(times[-1] + within * SAMPLE_PERIOD_US)  # within - 1 lost
+    times += [2**64 - 1, 0, SAMPLE_PERIOD_US]  # a jump, then a restart from 0: baselines, nothing lost
+    for t_us in times:
+        tick(t_us)
+    c = state.counters
+    assert (c.samples_lost, c.time_jumps) == (2 + within - 1, 1)
+    assert c.samples_expected == len(times) + c.samples_lost
+
+
 def test_non_finite_sensors_and_a_singular_allocation_never_reach_the_surfaces(tmp_path: Path) -> None:
     plant = CorruptingPlant()
     rig = Sitl(tmp_path, plant=plant)

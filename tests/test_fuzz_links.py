@@ -54,8 +54,8 @@ from autopilot.vehicle.gcs_budget import GCS_DATAGRAMS_PER_PERIOD, GCS_SECONDS_P
 from autopilot.vehicle.service import HEARTBEAT_PERIOD_S, IDLE_WAIT_S
 from mavlink_bridge.generated import ndido as mavlink
 
-# alone: these measure the vehicle's rate against the wall clock, a share of the machine. The Makefile runs them
-# after the parallel suite, so that our own other tests are not the load they measure (pyproject.toml).
+# alone: most of these measure the vehicle's rate against the wall clock, a share of the machine. The Makefile runs
+# the module after the parallel suite, so that our own other tests are not the load they measure (pyproject.toml).
 pytestmark = [pytest.mark.xdist_group("fuzz-links"), pytest.mark.alone]
 FLOODER = Path(__file__).resolve().parent / "link_fuzz.py"
 PHASE_S = 3.0
@@ -154,7 +154,7 @@ class Observed:
     def periods_flown(self) -> int:
         """Control periods the autopilot flew over the observation: its clock's advance in periods."""
         s = [f[1] for f in self.flight]
-        return round((s[-1] - s[0]) / 1e6 / CONTROL_PERIOD_S)
+        return round((s[-1] - s[0]) / 1e6 / CONTROL_PERIOD_S) if s else 0
 
     def max_heartbeat_gap(self, start: float, end: float) -> float:
         return float(np.max(np.diff([start, *self.heartbeats, end])))
@@ -415,13 +415,14 @@ def test_plant_link_garbage_and_extreme_sensors(sitl: Sitl) -> None:
         seen = observe(sitl, lambda: time.monotonic() >= end)
     finally:
         plant.fuzzing = False
+    controls, ticks = plant.controls - controls0, plant.exchanges - ticks0  # over the window periods_flown covers
     hz = seen.loop_hz()
     after = sys_status(sitl)
     print(
         f"\nplant junk: loop {hz:.2f} Hz; plant sent {plant.junk_sent} junk packets; errors_count2 "
         f"{before.errors_count2} -> {after.errors_count2}, non-finite ticks {before.errors_count4} -> "
-        f"{after.errors_count4}; {plant.controls - controls0} actuator commands, "
-        f"{plant.bad_controls - bad0} non-finite or beyond 1, for {plant.exchanges - ticks0} ticks sent"
+        f"{after.errors_count4}; {controls} actuator commands, "
+        f"{plant.bad_controls - bad0} non-finite or beyond 1, for {ticks} ticks sent"
     )
     assert_realtime_rate(hz, before, after, "plant junk")
     assert after.errors_count2 > before.errors_count2  # the plant's bad packets are counted
@@ -431,10 +432,9 @@ def test_plant_link_garbage_and_extreme_sensors(sitl: Sitl) -> None:
     # ticks in one period (this plant is a thread of the test process, which a loaded machine delays and which then
     # catches up) leaves a tick superseded, not answered. So the answers are counted against the fewer of the ticks
     # sent and the periods flown, never against 100 Hz of wall time (96 ticks in 3 s was seen).
-    ticks = plant.exchanges - ticks0
     assert ticks > 0 and plant.junk_sent > 0
     answerable = min(ticks, seen.periods_flown())
-    assert plant.controls - controls0 >= 0.9 * answerable, f"{plant.controls - controls0} answers to {answerable}"
+    assert controls >= 0.9 * answerable, f"{controls} answers to {answerable}"
     assert plant.bad_controls == bad0  # never a non-finite or out-of-range command to the surfaces
     assert math.isfinite(hz)
 

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from autopilot.vehicle.failsafe import PLANT_TIMEOUT_S
 from sitl_plant.environment.atmosphere import density
 from sitl_plant.models.kinematics import euler_from_quaternion
 from sitl_plant.sensors import (
@@ -37,6 +38,7 @@ from sitl_plant.sensors import (
 )
 
 HPA_TO_PA = 100.0
+MAX_LOST_GAP_US = round(PLANT_TIMEOUT_S * 1e6)  # longer without a sample, the realtime vehicle is in failsafe
 
 
 def airspeed_from_diff_pressure(diff_pressure_hpa: float, pressure_alt_m: float) -> float:
@@ -56,6 +58,9 @@ class TickCounters:
     # flies the previous sample again. expected = received + lost, counted from each connection's first tick.
     samples_expected: int = 0
     samples_lost: int = 0
+    # Forward jumps of time_usec longer than a plant can fall silent without the plant-lost failsafe
+    # (MAX_LOST_GAP_US): no link loses that much and goes on; a corrupt or restarted clock is a new baseline.
+    time_jumps: int = 0
 
     @property
     def lost_fraction(self) -> float:
@@ -98,7 +103,9 @@ class PlantData:
     def _count_samples(self, time_usec: int) -> None:
         c = self.counters
         gap = time_usec - self.time_usec
-        if self.seq > 0 and gap > SAMPLE_PERIOD_US:
+        if self.seq > 0 and gap > MAX_LOST_GAP_US:
+            c.time_jumps += 1  # a junk time of 2**64 - 1 us once reported 1.7e17 samples lost (test_fuzz_links)
+        elif self.seq > 0 and gap > SAMPLE_PERIOD_US:
             missing = gap // SAMPLE_PERIOD_US - 1  # the ticks between the last one and this one
             c.samples_lost += missing
             c.samples_expected += missing

@@ -516,7 +516,8 @@ class AutopilotService:
         if since_mark:
             lost, expected = lost - self._samples_mark[0], expected - self._samples_mark[1]
         share = 100.0 * lost / expected if expected > 0 else 0.0
-        return f"plant samples lost {lost} of {expected} ({share:.2f}%)"
+        jumps = f", {c.time_jumps} time jumps (new baselines)" if c.time_jumps else ""
+        return f"plant samples lost {lost} of {expected} ({share:.2f}%){jumps}"
 
     def summary(self) -> list[str]:
         wall = time.monotonic() - self._started
