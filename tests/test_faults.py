@@ -256,7 +256,7 @@ def _controls_ok(controls: list[list[float]]) -> tuple[bool, float]:
 def test_a_sample_gap_is_counted_lost_and_a_jump_past_the_failsafe_timeout_is_a_new_baseline() -> None:
     """Gaps in HIL_SENSOR's time_usec count as samples lost, up to the plant-lost timeout: a longer silence would
     have been a failsafe, so a jump past it (a junk 2**64 - 1 us once reported 1.7e17 lost) is a new baseline."""
-    from autopilot.vehicle.plant_data import PlantData
+    from autopilot.vehicle.plant_data import MAX_LOST_GAP_US, PlantData
     from sitl_plant.sensors import SAMPLE_PERIOD_US
 
     state = PlantData()
@@ -265,7 +265,7 @@ def test_a_sample_gap_is_counted_lost_and_a_jump_past_the_failsafe_timeout_is_a_
         msg = mavlink.MAVLink_hil_sensor_message(time_usec, *([0.0] * 13), 0x1E3F)
         state.update(msg, 0.0)
 
-    within = round(PLANT_TIMEOUT_S * 1e6) // SAMPLE_PERIOD_US  # the longest gap still counted, in samples
+    within = MAX_LOST_GAP_US // SAMPLE_PERIOD_US  # the longest gap still counted, in samples
     times = [0, SAMPLE_PERIOD_US, 4 * SAMPLE_PERIOD_US]  # two lost
     times.append(times[-1] + within * SAMPLE_PERIOD_US)  # within - 1 lost
     times += [2**64 - 1, 0, SAMPLE_PERIOD_US]  # a jump, then a restart from 0: baselines, nothing lost

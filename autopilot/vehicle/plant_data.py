@@ -103,12 +103,13 @@ class PlantData:
     def _count_samples(self, time_usec: int) -> None:
         c = self.counters
         gap = time_usec - self.time_usec
-        if self.seq > 0 and gap > MAX_LOST_GAP_US:
-            c.time_jumps += 1  # a junk time of 2**64 - 1 us once reported 1.7e17 samples lost (test_fuzz_links)
-        elif self.seq > 0 and gap > SAMPLE_PERIOD_US:
-            missing = gap // SAMPLE_PERIOD_US - 1  # the ticks between the last one and this one
-            c.samples_lost += missing
-            c.samples_expected += missing
+        if self.seq > 0 and gap > SAMPLE_PERIOD_US:
+            if gap > MAX_LOST_GAP_US:
+                c.time_jumps += 1  # a junk time of 2**64 - 1 us once reported 1.7e17 samples lost (test_fuzz_links)
+            else:
+                missing = gap // SAMPLE_PERIOD_US - 1  # the ticks between the last one and this one
+                c.samples_lost += missing
+                c.samples_expected += missing
         # gap <= 0: a plant reset (time restarts at 0) or a re-sent tick: a new baseline, nothing lost
         c.samples_expected += 1
 

@@ -153,7 +153,7 @@ class AutopilotService:
         self._next_drop_report = 0.0
         self._error_log_budget = 20  # tracebacks logged for bad input before going quiet
         self._started = time.monotonic()
-        self._samples_mark = (0, 0)  # (lost, expected) at the last timing report
+        self._samples_mark = (0, 0, 0)  # (lost, expected, time jumps) at the last timing report
 
     def warm_up(self) -> None:
         """Compile or load from numba's cache everything a period calls, before the first one is due:
@@ -281,7 +281,7 @@ class AutopilotService:
                     self.statustext(mavlink.MAV_SEVERITY_INFO, line)
                 self.timing.mark()
                 counters = self.vehicle.plant_data.counters
-                self._samples_mark = (counters.samples_lost, counters.samples_expected)
+                self._samples_mark = (counters.samples_lost, counters.samples_expected, counters.time_jumps)
             if self.realtime or now >= next_housekeeping:
                 next_housekeeping = now + HOUSEKEEPING_S
                 self._housekeeping(now)
@@ -512,12 +512,14 @@ class AutopilotService:
     def _samples_line(self, since_mark: bool) -> str:
         """The plant samples lost (gaps in their time_usec), of those expected: the plant link's degradation."""
         c = self.vehicle.plant_data.counters
-        lost, expected = c.samples_lost, c.samples_expected
+        lost, expected, jumps = c.samples_lost, c.samples_expected, c.time_jumps
         if since_mark:
-            lost, expected = lost - self._samples_mark[0], expected - self._samples_mark[1]
+            lost, expected, jumps = (
+                now - then for now, then in zip((lost, expected, jumps), self._samples_mark, strict=True)
+            )
         share = 100.0 * lost / expected if expected > 0 else 0.0
-        jumps = f", {c.time_jumps} time jumps (new baselines)" if c.time_jumps else ""
-        return f"plant samples lost {lost} of {expected} ({share:.2f}%){jumps}"
+        said_jumps = f", {jumps} time jumps (new baselines)" if jumps else ""
+        return f"plant samples lost {lost} of {expected} ({share:.2f}%){said_jumps}"
 
     def summary(self) -> list[str]:
         wall = time.monotonic() - self._started
