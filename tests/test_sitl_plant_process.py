@@ -47,6 +47,7 @@ STARTUP_TIMEOUT_S = 240.0  # the first start after a source change compiles the 
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_HIL_ENABLED
 DISARMED = mavlink.MAV_MODE_FLAG_HIL_ENABLED
 PERIOD_US = 10_000
+REPO = Path(__file__).resolve().parent.parent
 DEFAULT_STEPS = round(0.01 / DEFAULT_STEP_S)  # RK4 steps a period at the default step (ndido-plant's, ndido-sim's)
 
 FULL_SCALE = load_airframe("full-scale")
@@ -407,6 +408,33 @@ def test_reset_without_trim_is_denied_with_a_reason(autopilot):
     assert text.severity == mavlink.MAV_SEVERITY_ERROR and "reset denied" in text.text
     autopilot.answer(tick)  # nothing changed: the pending tick is still the one to answer
     assert autopilot.next_tick().time_usec == 2 * PERIOD_US
+
+
+def test_reset_to_a_speed_whose_fast_state_leaves_rk4s_region_is_denied(tmp_path):
+    """The command line checks the step at the default speed; a reset asks again at its own (the vane lag's
+    eigenvalue is -V / d). A vane whose distance constant is 0.5 m (its range's shortest): |lambda dt| = 2.0 at
+    200 m/s and 5 ms, inside RK4's 2.785; 3.0 at 300 m/s, outside. (The shipped 1.67 m vane leaves it near 930 m/s,
+    beyond the airframe's trims.)"""
+    text = (REPO / "flight_model/data/full-scale.toml").read_text()
+    assert "distance_constant_m = 1.67" in text
+    vehicle = tmp_path / "fast-vane.toml"
+    vehicle.write_text(text.replace("distance_constant_m = 1.67", "distance_constant_m = 0.5"))
+    plant = PlantProcess(tmp_path, "--vehicle", str(vehicle), "--speed", "max")
+    fake = FakeAutopilot(plant.port)
+    try:
+        tick = fake.fresh_start()
+        fake.answer(tick)
+        tick = fake.next_tick()
+        ack = fake.acknowledged_reset(300.0, 3000.0)
+        assert ack.result == mavlink.MAV_RESULT_DENIED
+        text = fake.wait_for("STATUSTEXT")
+        assert text.severity == mavlink.MAV_SEVERITY_ERROR and "reset denied" in text.text  # chunked: see the log
+        fake.answer(tick)  # the flight goes on at its own step
+        assert fake.next_tick().time_usec == 2 * PERIOD_US
+    finally:
+        fake.close()
+        assert plant.stop() == 0, plant.stderr()
+    assert "outside RK4's stability region for the vane lag at 300 m/s" in plant.stderr()
 
 
 def test_reset_for_another_component_is_ignored(autopilot):

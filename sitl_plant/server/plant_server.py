@@ -344,6 +344,9 @@ class PlantServer:
             below = f"altitude {trim.altitude_m:g} m is below the terrain height, {p.terrain_height_m:g} m MSL"
             self._deny_reset(msg, request, below)
             return
+        if (unstable := p.step_error(trim.speed_m_s)) is not None:
+            self._deny_reset(msg, request, unstable)  # the vanes' and the GK lag's eigenvalues grow with V
+            return
         p.reset(trim)
         self._warned_controls = self._warned_state = False
         self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)

@@ -33,7 +33,7 @@ from mavlink_bridge.geodesy import EARTH_RADIUS_M, ORIGIN_LAT_DEG, ORIGIN_LON_DE
 from sitl_plant import plant_model as pm
 from sitl_plant.ground import DEFAULT_TERRAIN_HEIGHT_M
 from sitl_plant.ground_contact import below_ground, come_to_rest, contact_point, inertial_speed
-from sitl_plant.integrator import integrate_period, make_command_queue, plant_setup, push_command
+from sitl_plant.integrator import check_step, integrate_period, make_command_queue, plant_setup, push_command
 from sitl_plant.plant_model import PlantModel
 from sitl_plant.sensors import N_BIAS, N_NOISE, SensorSpec, draw_turn_on_bias, ground_truth_parameters, measure
 from sitl_plant.truth_dynamics import N_STATE, plant_state, state_derivative
@@ -302,6 +302,16 @@ class Plant:
             else:
                 self._trims[key] = trim_level_flight(self.airframe, key[0], key[1])
         return self._trims[key]
+
+    def step_error(self, speed: float) -> str | None:
+        """Why the integration step cannot fly at airspeed `speed` (a fast state outside RK4's stability region,
+        sitl_plant.integrator.check_step), or None. The command line checks the default speed; a reset asks again
+        at its own, since the vanes' and the GK lag's eigenvalues scale with V."""
+        try:
+            check_step(self.setup.P, speed, self.setup.dt)  # the grid's nominal step, its longest
+        except af.AirframeError as exc:
+            return str(exc)
+        return None
 
     def reset(self, trim: Trim) -> None:
         """Back to `trim` at t = 0 with the noise stream restarted (same seed, same turn-on bias)."""
