@@ -21,7 +21,7 @@ from autopilot.scenario_files import scenario_text
 from autopilot.tracking_metrics import format_metrics
 from flight_model.airframe import load_airframe
 from gcs import parameter_client, setpoints
-from gcs.console import CLEAR_LINE, log
+from gcs.console import CLEAR_LINE, log, warn
 from gcs.errors import EXIT_NOT_COMPLETED, EXIT_OK, VehicleUnreachableError
 from gcs.flight_status import FlightStatusTracker, status_line
 from gcs.maneuver_flight import ManeuverOutcome, fly
@@ -69,7 +69,7 @@ class Session:
             log(exposed)
         try:
             self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
-            self.tlog = TlogRecorder(self.tlog_path, max_bytes=self._max_bytes, on_stop=_warn)
+            self.tlog = TlogRecorder(self.tlog_path, max_bytes=self._max_bytes, on_stop=warn)
             self.vehicle = VehicleLink.open(
                 self.args.master,
                 signing_key=key,
@@ -104,7 +104,7 @@ class Session:
                 load_airframe("full-scale").surface_names,
                 file=recording_file(recording),
                 max_bytes=self._max_bytes,
-                on_stop=_warn,
+                on_stop=warn,
             )
             self.vehicle.listeners.append(lambda msg: self.telemetry.log_message(msg, time.time()))
             self.vehicle.idle_hooks.append(lambda: self.telemetry.poll(time.time()))
@@ -136,10 +136,6 @@ class Session:
         assert self.vehicle is not None
         self.vehicle.wait_heartbeat(self.args.heartbeat_timeout)
         return self.vehicle
-
-
-def _warn(text: str) -> None:
-    log(f"warning: {text}")
 
 
 # --- commands -----------------------------------------------------------------------------------

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import math
 import shutil
-import sys
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -44,6 +43,7 @@ import numpy as np
 import rerun as rr
 
 import mavlink_bridge  # noqa: F401  (first: makes pymavlink MAVLink 2 before anything imports mavutil)
+from gcs.console import warn
 from gcs.vehicle_link import StatusTextAssembler
 from gcs.vehicle_names import LAW_NAMES, MANEUVER_STATE_NAMES, MODE_NAMES
 from mavlink_bridge.enums import char_field
@@ -145,10 +145,6 @@ def flying_wing_mesh(span_m: float) -> rr.Mesh3D:
     return rr.Mesh3D(vertex_positions=vertices, triangle_indices=triangles, albedo_factor=(200, 200, 210))
 
 
-def _warn(text: str) -> None:
-    print(f"warning: {text}", file=sys.stderr, flush=True)
-
-
 def _why(path: Path, exc: BaseException) -> str:
     """What stopped the file: Rerun's writer thread reports a full disk only in its own log, so the disk is asked."""
     try:
@@ -169,7 +165,7 @@ class RerunTelemetry:
         marker_span_m: float = 10.0,
         file: Path | None = None,
         max_bytes: int | None = None,
-        on_stop: Callable[[str], None] = _warn,
+        on_stop: Callable[[str], None] = warn,
     ):
         """``file``: the .rrd the recording writes (``gcs.rerun_sink.recording_file``), whose size ``max_bytes``
         caps; without a file there is no cap (a viewer or a server keeps its own window)."""
