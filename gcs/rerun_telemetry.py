@@ -26,7 +26,9 @@ Size cap (``max_bytes``, for a recording to a file): after each batch the file's
 near the cap, so exact there: ``_check_size``); once it has reached the cap the recording ends (flushed, its
 sinks closed) and nothing more is logged: the file stops within one batch past the cap (0.2 s of telemetry,
 tens of kB), ``stopped`` says why and ``on_stop`` is told once. The same holds if the file can no longer be
-read or grow (a full disk). The flight, the tlog and the link go on.
+read or grow (a full disk). A disk nearly full (less than ``FREE_FLOOR_BYTES`` free, capped or not) ends it
+the same way while there is still room for what Rerun holds, so that file ends whole and reads back; only a
+disk filled within one batch by someone else leaves a cut frame. The flight, the tlog and the link go on.
 """
 
 from __future__ import annotations
@@ -83,6 +85,7 @@ TRAIL_MIN_PERIOD_S = 0.2  # sim time between trail points, so a fast position st
 VELOCITY_ARROW_S = 1.0  # the velocity arrow is the distance flown in this time
 FULL_DISK_BYTES = 1 << 20  # less free than this when a write fails: the disk is full (one batch is tens of kB)
 FLUSH_MARGIN_BYTES = 4 << 20  # what Rerun may hold unwritten (its 1 MiB batches, and ours) is less than this
+FREE_FLOOR_BYTES = 2 * FLUSH_MARGIN_BYTES  # stop with this much free: what Rerun holds and the footer still fit
 
 DEG = 180.0 / math.pi
 
@@ -249,28 +252,36 @@ class RerunTelemetry:
                 self._send(msg_id, *buffer.take())
         self._pending = 0
         self._oldest_wall_s = None
-        if self.max_bytes is not None:
+        if self.file is not None:
             self._check_size()
 
     def _check_size(self) -> None:
-        """End the recording once its file has reached the cap (or can no longer be written or read).
+        """End the recording once its file has reached the cap, the disk is nearly full, or the file can no longer
+        be written or read.
 
         The size on disk trails what was sent by what Rerun still holds (its batcher flushes at 1 MiB or 0.2 s),
-        so near the cap, and whenever the file has not grown since the last batch (a writer that has stopped:
-        a full disk), the recording is flushed first, which makes the size exact and reports a dead writer.
-        Elsewhere a stat is all it costs."""
+        so near the cap, near a full disk, and whenever the file has not grown since the last batch (a writer that
+        has stopped: a full disk), the recording is flushed first, which makes the size exact and reports a dead
+        writer. Elsewhere a stat and a statvfs are all it costs."""
         rec, path = self.recording, self.file
-        assert rec is not None and path is not None and self.max_bytes is not None
+        assert rec is not None and path is not None
+        cap = math.inf if self.max_bytes is None else self.max_bytes
         try:
+            free = shutil.disk_usage(path.parent).free
             size = path.stat().st_size
-            if size >= self.max_bytes - FLUSH_MARGIN_BYTES or size == self._last_size:
+            if free < FREE_FLOOR_BYTES or size >= cap - FLUSH_MARGIN_BYTES or size == self._last_size:
                 rec.flush(timeout_sec=CLOSE_FLUSH_S)
                 size = path.stat().st_size
         except (RuntimeError, TimeoutError, OSError) as exc:
             self._stop(f"{path}: cannot write the recording ({_why(path, exc)}); it stops here, the flight goes on")
             return
         self._last_size = size
-        if size >= self.max_bytes:
+        if free < FREE_FLOOR_BYTES:
+            self._stop(
+                f"{path}: the disk is nearly full ({free} bytes free, {size} bytes recorded); the recording stops "
+                "here, whole, and the flight goes on"
+            )
+        elif size >= cap:
             self._stop(
                 f"{path}: the recording reached its cap (--max-log-mb {self.max_bytes / 1e6:g}, {size} bytes); "
                 "it stops here, the flight goes on"

@@ -228,6 +228,31 @@ def test_rrd_on_a_full_disk_says_so(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     assert "the disk is full: 4096 bytes free" in warnings[0] and "flight goes on" in warnings[0]
 
 
+def test_rrd_on_a_nearly_full_disk_stops_while_its_file_is_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With no cap, the disk's free space falls below the floor after 2 s of telemetry: the recording stops with
+    the reason while Rerun's writer can still write what it holds, and the file reads back to its end."""
+    path = tmp_path / "nearly-full.rrd"
+    recording, _ = rerun_sink.open_recording(f"save:{path}", tmp_path)
+    warnings: list[str] = []
+    telemetry = rt.RerunTelemetry(
+        recording, SURFACES, file=rerun_sink.recording_file(recording), on_stop=warnings.append
+    )
+    messages = _telemetry_messages(1000)
+    for msg, wall in messages[:800]:
+        telemetry.log_message(msg, wall)
+    assert telemetry.recording is not None
+    monkeypatch.setattr(rt.shutil, "disk_usage", lambda _: shutil_usage(free=rt.FREE_FLOOR_BYTES - 1))
+    for msg, wall in messages[800:]:
+        telemetry.log_message(msg, wall)
+    assert telemetry.recording is None and len(warnings) == 1
+    assert "the disk is nearly full" in warnings[0] and "flight goes on" in warnings[0]
+    telemetry.close()
+    chunks = temporal_chunks(path)  # a whole stream: Rerun's reader reads it to its end
+    assert rt.AERO_ANGLES_ACTUAL in chunks
+
+
 def shutil_usage(free: int) -> tuple[int, int, int]:
     return DiskUsage(total=1 << 30, used=(1 << 30) - free, free=free)
 
