@@ -69,13 +69,15 @@ def spin_phase(alpha, alpha_max, filtered_rotation):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def nose_down_surfaces(alpha, speed, rho, P, tables, derivatives, g_matrix, out):
-    """Each surface at its limit in the direction that lowers the pitching moment (the sign of dM/du at
-    zero deflection, the design model's G): the full nose-down deflection, into out[6]."""
+def nose_down_surfaces(alpha, speed, rho, P, tables, derivatives, g_matrix, out, direction=1.0):
+    """Each surface at its limit in the direction that lowers direction x the pitching moment (the sign of dM/du at
+    zero deflection, the design model's G), into out[6]: direction = +1 the full nose-down deflection (an erect spin,
+    alpha > 0), -1 the full nose-up one (an inverted spin, alpha < 0: toward alpha = 0 is M > 0, stick aft)."""
     out[:] = 0.0
     control_effectiveness(alpha, speed, rho, out, P, tables, derivatives, g_matrix)
     for j in range(6):
-        out[j] = -math.copysign(P[af.P_SURF_LIMIT + j], g_matrix[1, j]) if g_matrix[1, j] != 0.0 else 0.0
+        dm = direction * g_matrix[1, j]
+        out[j] = -math.copysign(P[af.P_SURF_LIMIT + j], dm) if dm != 0.0 else 0.0
 
 
 BALANCE_ALPHA_STEP_RAD = math.radians(1.0)  # the nose-down's path is checked at every degree
@@ -83,10 +85,11 @@ BALANCE_ALPHA_STEP_RAD = math.radians(1.0)  # the nose-down's path is checked at
 
 def pitch_balance_at(alpha: float, spin_rate: float, speed: float, rho: float, P: np.ndarray, tables) -> tuple:
     """(aerodynamic, inertial) pitching moments (N m) at alpha with the rotation spin_rate (rad/s) about the velocity
-    vector at beta = 0, p = Omega cos(alpha), r = Omega sin(alpha), q = 0, the surfaces at full nose-down."""
+    vector at beta = 0, p = Omega cos(alpha), r = Omega sin(alpha), q = 0, the surfaces at full deflection toward
+    alpha = 0 (nose down for alpha > 0, nose up for alpha < 0: nose_down_surfaces)."""
     p, r = spin_rate * math.cos(alpha), spin_rate * math.sin(alpha)
     surfaces, derivatives, g_matrix = np.zeros(6), np.zeros((6, 6)), np.zeros((3, 6))
-    nose_down_surfaces(alpha, speed, rho, P, tables, derivatives, g_matrix, surfaces)
+    nose_down_surfaces(alpha, speed, rho, P, tables, derivatives, g_matrix, surfaces, math.copysign(1.0, alpha))
     coeffs, forces = np.zeros(6), np.zeros(6)
     aero_forces_and_moments(alpha, 0.0, speed, rho, p, 0.0, r, surfaces, P, tables, coeffs, forces)
     inertial = (P[af.P_IZZ] - P[af.P_IXX]) * p * r + P[af.P_IXZ] * (r * r - p * p)
@@ -96,20 +99,26 @@ def pitch_balance_at(alpha: float, spin_rate: float, speed: float, rho: float, P
 def moment_balance(
     alpha: float, spin_rate: float, speed: float, rho: float, P: np.ndarray, tables, alpha_max: float
 ) -> dict:
-    """Whether the elevons can pitch the nose down from a spin at alpha (rad), rotating at spin_rate (rad/s) about
-    the velocity vector at speed (m/s) and density rho, all the way to alpha_max (rad), on the design model.
+    """Whether the elevons can pitch the nose toward alpha = 0 from a spin at alpha (rad, erect > 0 or inverted < 0),
+    rotating at spin_rate (rad/s) about the velocity vector at speed (m/s) and density rho, all the way to
+    +-alpha_max (rad; the sign of alpha), on the design model.
 
-    The nose-down passes through every alpha between; where the wing's own moment turns nose-up (the pitch break
-    past the front side) the margin is smallest, so the balance is the worst one on [alpha_max, alpha], the
-    rotation held (it is what the inertia keeps while the nose comes down). Returns the figures at the worst alpha:
-    the aerodynamic moment at full nose-down deflection (N m), the inertial moment (N m), their sum (negative:
-    nose-down authority) and whether the authority holds all the way."""
+    The recovery passes through every alpha between; where the wing's own moment turns pro-spin (the pitch break
+    past the front side) the margin is smallest, so the balance is the worst one on that path, the rotation held
+    (it is what the inertia keeps while the nose comes down). With s = sign(alpha), the moment toward alpha = 0 is
+    -s M: the inertial (Izz - Ixx) Omega^2 sin(alpha) cos(alpha) has the sign of alpha, pro-spin erect and
+    inverted alike. Returns the figures at the worst alpha: the aerodynamic moment at full deflection toward
+    alpha = 0 (N m), the inertial moment (N m), their sum, the sum toward alpha = 0 (s x net: negative means
+    authority) and whether the authority holds all the way ("nose_down_authority": toward alpha = 0, which
+    inverted is a nose-up moment in body axes)."""
+    s = math.copysign(1.0, alpha)
+    start = s * alpha_max
     worst = None
-    steps = max(1, math.ceil((alpha - alpha_max) / BALANCE_ALPHA_STEP_RAD))
+    steps = max(1, math.ceil(abs(alpha - start) / BALANCE_ALPHA_STEP_RAD))
     for k in range(steps + 1):
-        a = alpha_max + (alpha - alpha_max) * k / steps
+        a = start + (alpha - start) * k / steps
         aero, inertial = pitch_balance_at(a, spin_rate, speed, rho, P, tables)
-        if worst is None or aero + inertial > worst[1] + worst[2]:
+        if worst is None or s * (aero + inertial) > s * (worst[1] + worst[2]):
             worst = (a, aero, inertial)
     a, aero, inertial = worst
     return {
@@ -117,8 +126,9 @@ def moment_balance(
         "spin_rate_deg_s": math.degrees(spin_rate),
         "speed_m_s": speed,
         "worst_alpha_deg": math.degrees(a),
-        "pitching_moment_nose_down_n_m": aero,
+        "pitching_moment_recovery_n_m": aero,
         "inertial_pitching_moment_n_m": inertial,
         "net_n_m": aero + inertial,
-        "nose_down_authority": aero + inertial < 0.0,
+        "net_against_recovery_n_m": s * (aero + inertial),
+        "nose_down_authority": s * (aero + inertial) < 0.0,
     }
