@@ -109,14 +109,15 @@ def test_the_inverted_balance_mirrors_the_erect_one(rotation_deg_s):
     assert inverted["nose_down_authority"] == (rotation_deg_s < 53.0)  # 52 m/s, 5000 m: lost above 53 deg/s
 
 
-# The lateral-first allocation spends the saturating elevons on a roll and yaw demand they cannot meet past the limit
-# and starves the pitch toward alpha = 0: the rotation grows from 40 to 110 deg/s in 50 s (ndi and ndi-do alike), as
-# the erect slow spin's does (test_closed_loop_protection).
+# The lateral-first allocation (the default) spends the saturating elevons on a roll and yaw demand they cannot meet
+# past the limit and starves the pitch toward alpha = 0: the rotation grows from 40 to 110 deg/s in 50 s, as the erect
+# slow spin's does (test_closed_loop_protection). The nose-down priority leaves it, but costs the upsets campaign
+# (docs/control-laws.md, "Spin recovery", the inverted spin), so the default stays.
 LATERAL_FIRST_HOLDS_IT = pytest.mark.xfail(strict=True, reason="lateral-first starves the pitch toward alpha = 0")
 INVERTED_SPINS = [
     pytest.param("ndi-do", "lateral-first", marks=LATERAL_FIRST_HOLDS_IT),
-    ("ndi", "spin-nose-down"),
-    ("ndi-do", "spin-nose-down"),
+    ("ndi", "nose-down"),
+    ("ndi-do", "nose-down"),
 ]
 
 

@@ -155,7 +155,6 @@ N_WORK_ROWS = _W_LEAD + 1
 RATE_BOX_IN_QP = prm.TABLE[prm.ALLOC_RATE_BOX].values.index("in-qp")
 HEDGE_SATURATION = prm.TABLE[prm.MID_HEDGE].values.index("saturation")
 PRIORITY_NOSE_DOWN = prm.TABLE[prm.ALLOC_PRIORITY].values.index("nose-down")
-PRIORITY_SPIN_NOSE_DOWN = prm.TABLE[prm.ALLOC_PRIORITY].values.index("spin-nose-down")
 NO_BANK_LIMIT_RAD = 0.5 * math.pi - 1e-3  # the bank protection lifted: the outer loop's tan(mu_max) stays finite
 
 
@@ -660,11 +659,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     # the lateral moment that holds the present roll and yaw rates, w_dot = 0: -F - d_hat.
     levels = work[_W_HOLD, :3]
     q_prot = protection[0]
-    priority = int(params[prm.ALLOC_PRIORITY])
-    # spin-nose-down: past the alpha limit in the recover mode the lateral authority is below the spin's own moments
-    # (docs/control-laws.md, "Spin recovery"), so there the pitch toward alpha = 0 comes first (spin).
-    in_spin = priority == PRIORITY_SPIN_NOSE_DOWN and phase != PHASE_RECOVER
-    nose_down = (priority == PRIORITY_NOSE_DOWN or in_spin) and math.isfinite(q_prot)
+    nose_down = int(params[prm.ALLOC_PRIORITY]) == PRIORITY_NOSE_DOWN and math.isfinite(q_prot)
     pitch_gain = params[prm.ADRC_W_C] if law == prm.LAW_ADRC else bandwidths[1]
     levels[0], levels[2] = -f_term[0] - d_hat[0], -f_term[2] - d_hat[2]
     levels[1] = vec_a[1] + lead[1] * iyy * pitch_gain * (q_prot - omega_c[1]) if nose_down else 0.0  # rho_q: as v
