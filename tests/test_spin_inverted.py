@@ -129,7 +129,8 @@ def test_an_inverted_spin_is_flown_by_the_spin_phases_and_left_or_declared_unrec
     verdict = balance(-60.0, 40.0)
     parameters = ParameterSet({"ALLOC_PRIORITY": PRIORITIES.index(priority)})
     result = run_scenario(parse_scenario(inverted_spin(-60.0, 40.0)), law, plant="truth", parameters=parameters)
-    assert result.telemetry[10, TL_THRUST_C] == AIRFRAME.parameters()[P_THRUST_MIN]  # PHASE_SPIN: idle thrust
+    # PHASE_SPIN's idle thrust, once the 1 s low-pass has the rotation past SPIN_RATE_RAD_S (0.3 s at 40 deg/s)
+    assert np.any(result.telemetry[:200, TL_THRUST_C] == AIRFRAME.parameters()[P_THRUST_MIN])
     flags = np.bitwise_or.reduce(result.telemetry[:200, TL_ENVELOPE].astype(int))
     assert flags & interface.PROTECT_ALPHA  # q_c >= q_hold + bw (-alpha_max - alpha): the push toward alpha = 0
     if left(result.truth):
