@@ -115,20 +115,25 @@ def test_the_inverted_balance_mirrors_the_erect_one(rotation_deg_s):
 # (docs/control-laws.md, "Spin recovery", the inverted spin), so the default stays.
 LATERAL_FIRST_HOLDS_IT = pytest.mark.xfail(strict=True, reason="lateral-first starves the pitch toward alpha = 0")
 INVERTED_SPINS = [
-    pytest.param("ndi-do", "lateral-first", marks=LATERAL_FIRST_HOLDS_IT),
-    ("ndi", "nose-down"),
-    ("ndi-do", "nose-down"),
+    pytest.param("ndi-do", "lateral-first", -60.0, 40.0, marks=LATERAL_FIRST_HOLDS_IT),
+    ("ndi", "nose-down", -60.0, 40.0),
+    ("ndi-do", "nose-down", -60.0, 40.0),
+    ("ndi", "lateral-first", -80.0, 60.0),  # past the balance's 53 deg/s: left, or declared unrecoverable
+    ("ndi-do", "lateral-first", -80.0, 60.0),
 ]
 
 
-@pytest.mark.parametrize(("law", "priority"), INVERTED_SPINS)
-def test_an_inverted_spin_is_flown_by_the_spin_phases_and_left_or_declared_unrecoverable(law, priority):
-    """From alpha -60 deg rotating at 40 deg/s (the balance: recoverable), the recover mode enters the spin phase
-    (idle thrust, the alpha limit's push toward alpha = 0 flagged) and leaves the spin within EXIT_S, or the balance
-    says it cannot."""
-    verdict = balance(-60.0, 40.0)
+@pytest.mark.parametrize(("law", "priority", "alpha_deg", "rotation_deg_s"), INVERTED_SPINS)
+def test_an_inverted_spin_is_flown_by_the_spin_phases_and_left_or_declared_unrecoverable(
+    law, priority, alpha_deg, rotation_deg_s
+):
+    """From an inverted spin the recover mode enters the spin phase (idle thrust, the alpha limit's bound toward
+    alpha = 0 flagged) and leaves the spin within EXIT_S, or the balance says it cannot (alpha -60 deg at 40 deg/s:
+    recoverable; -80 deg at 60 deg/s: not)."""
+    verdict = balance(alpha_deg, rotation_deg_s)
     parameters = ParameterSet({"ALLOC_PRIORITY": PRIORITIES.index(priority)})
-    result = run_scenario(parse_scenario(inverted_spin(-60.0, 40.0)), law, plant="truth", parameters=parameters)
+    scenario = parse_scenario(inverted_spin(alpha_deg, rotation_deg_s))
+    result = run_scenario(scenario, law, plant="truth", parameters=parameters)
     # PHASE_SPIN's idle thrust, once the 1 s low-pass has the rotation past SPIN_RATE_RAD_S (0.3 s at 40 deg/s)
     assert np.any(result.telemetry[:200, TL_THRUST_C] == AIRFRAME.parameters()[P_THRUST_MIN])
     flags = np.bitwise_or.reduce(result.telemetry[:200, TL_ENVELOPE].astype(int))
