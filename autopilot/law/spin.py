@@ -23,9 +23,10 @@ SPIN_RATE_RAD_S is the recovery's own "no rotation left" figure (recovery.RECOVE
 SPIN_FILTER_S makes the yaw rate "sustained": a second, against a spin turn of 2-4 s (a rotation of less than
 a second is a transient the nose-down phase flies through).
 
-moment_balance states whether nose-down authority exists at a spin state: the pitching moment the elevons give
-at full nose-down deflection against the inertial pitching moment of the rotation, from Euler's pitch equation
-Iyy q_dot = M + (Izz - Ixx) p r + Ixz (r^2 - p^2).
+moment_balance states whether authority toward alpha = 0 exists at a spin state: the pitching moment the elevons
+give at full deflection that way (nose down erect; nose up, M > 0, inverted) against the inertial pitching moment of
+the rotation, from Euler's pitch equation Iyy q_dot = M + (Izz - Ixx) p r + Ixz (r^2 - p^2), whose inertial term has
+the sign of alpha in a spin about the velocity vector: pro-spin erect and inverted alike.
 """
 
 from __future__ import annotations
