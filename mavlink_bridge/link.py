@@ -57,7 +57,6 @@ import struct
 import sys
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, ClassVar, Literal, Self
@@ -141,6 +140,27 @@ class _SocketWriter:
 
     def write(self, buf: bytes) -> None:
         self._link._write(buf)
+
+
+class _Batch:
+    """Link.batch()'s context: a plain class, as a generator context manager cost a few microseconds per use, at
+    every tick of a lockstep plant and every period of the vehicle's telemetry. The held packets go at the end
+    even when the body raised (a NoPeerError for them then replaces its exception, as a finally would)."""
+
+    __slots__ = ("_linger_s", "_link", "_outer")
+
+    def __init__(self, link: Link, linger_s: float) -> None:
+        self._link, self._linger_s, self._outer = link, linger_s, False
+
+    def __enter__(self) -> None:
+        self._outer = not self._link._batching  # a batch inside a batch joins the outer one
+        self._link._batching = True
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if self._outer:
+            self._link._end_batch(self._linger_s)
 
 
 class Link(ABC):
@@ -301,29 +321,22 @@ class Link(ABC):
         transports add their own reason while they wait for a peer)."""
         return NoPeerError(f"{self.kind}: {self._closed_reason or 'link is closed'}")
 
-    @contextlib.contextmanager
-    def batch(self, linger_s: float = 0.0) -> Iterator[None]:
+    def batch(self, linger_s: float = 0.0) -> _Batch:
         """Hold what is sent inside and send it together at the end: one write (a UDP batch is cut into
-        datagrams of whole packets within _MAX_BATCH_DATAGRAM bytes) and one tlog flush. Each packet is still
-        encoded, counted and recorded (when sent) on its own. A NoPeerError for the held packets comes at the
-        end. Inside another batch, it joins that one.
+        datagrams of whole packets within _MAX_BATCH_DATAGRAM bytes) and one tlog write and flush. Each packet is
+        still encoded and counted on its own. A NoPeerError for the held packets comes at the end. Inside
+        another batch, it joins that one.
 
         linger_s > 0 lets the batch wait for later ones, up to linger_s after the first held packet or until
         a datagram's worth is held: a vehicle running many times faster than real time then sends its
         telemetry a few periods per datagram. The caller sends what is due with flush_held() once
         held_deadline has passed; any send outside a lingering batch sends the held packets first, in order."""
-        if self._batching:
-            yield
-            return
-        self._batching = True
-        try:
-            yield
-        finally:
-            self._batching = False
-            if self._held and (
-                linger_s <= 0.0 or self._held_bytes >= _MAX_BATCH_DATAGRAM or self._linger_over(linger_s)
-            ):
-                self.flush_held()
+        return _Batch(self, linger_s)
+
+    def _end_batch(self, linger_s: float) -> None:
+        self._batching = False
+        if self._held and (linger_s <= 0.0 or self._held_bytes >= _MAX_BATCH_DATAGRAM or self._linger_over(linger_s)):
+            self.flush_held()
 
     def _linger_over(self, linger_s: float) -> bool:
         now = time.monotonic()
@@ -347,8 +360,7 @@ class Link(ABC):
         self._send_packets(packets)
         self.stats.packets_out += len(packets)
         if self.recorder is not None:
-            for packet in packets:
-                self.recorder.record(packet, flush=False)
+            self.recorder.record_many(packets)  # they left together: one stamp, one write
             self.recorder.flush()
 
     def _write(self, buf: bytes) -> None:
@@ -456,6 +468,10 @@ class Link(ABC):
         out: list[Any] = []
         for msg in self._parser.parse(data):
             self._accept_message(msg, out)
+        if out and self.recorder is not None:
+            # One read's messages came together: one stamp, one write; flushed once per drain. Nothing is sent
+            # between the read and this, so the log keeps the order things happened in.
+            self.recorder.record_many([msg.get_msgbuf() for msg in out])
         return out
 
     def _accept_message(self, msg: Any, out: list[Any]) -> None:
@@ -469,8 +485,6 @@ class Link(ABC):
             self.stats.rejected += 1
             return
         self.stats.packets_in += 1
-        if self.recorder is not None:
-            self.recorder.record(msg.get_msgbuf(), flush=False)  # flushed once per drain
         out.append(msg)
 
     # --- teardown -----------------------------------------------------------------------------

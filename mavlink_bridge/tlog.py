@@ -29,7 +29,7 @@ import math
 import struct
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import BinaryIO
@@ -43,6 +43,8 @@ SITL_FLUSH_DELAY_S = 0.05
 
 _V2_HEADER_LEN = 10
 _V1_MSGID_OFFSET = 5
+_STAMP = struct.Struct(">Q")  # a record's timestamp: microseconds since the epoch, big-endian
+_SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
 
 
 def _unix_us() -> int:
@@ -118,39 +120,76 @@ class TlogRecorder:
 
         flush=False leaves it buffered until flush() (a link recording a batch of packets flushes once
         per batch: one write per tick instead of one per packet, and still only whole records)."""
-        if self.stopped is not None:
-            self.dropped += 1
-            return False
-        if self._file is None:
-            raise ValueError(f"{self.path}: recorder is closed")
-        if packet_msgid(packet) == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:
-            self.skipped_setup_signing += 1
-            return False
-        stripped = strip_signature(packet)
-        if stripped is None:
-            self.skipped_unknown_signed += 1
-            return False
-        t_us = self._clock_us() if timestamp_us is None else timestamp_us
-        # Timestamp and packet in one write, then flush: a follower (mavlogdump -f) reading the file while
-        # it grows then never waits on a timestamp whose packet is still in our buffer.
-        data = struct.pack(">Q", t_us) + stripped
-        if self.max_bytes is not None and self.bytes_written + len(data) > self.max_bytes:
-            self._stop(
-                f"{self.path}: the recording reached its cap (--max-log-mb {self.max_bytes / 1e6:g}) after "
-                f"{self.records} records; it stops here, the flight goes on"
-            )
-            self.dropped += 1
-            return False
-        try:
-            self._file.write(data)
-        except OSError as exc:
-            self._stop_on_error(exc)
-            self.dropped += 1
-            return False
-        self.bytes_written += len(data)
-        self.records += 1
+        written = self.record_many((packet,), timestamp_us)
         if flush:
             self.flush()
+        return written == 1
+
+    def record_many(self, packets: Sequence[bytes], timestamp_us: int | None = None) -> int:
+        """Write packets that went (or came) together, all stamped with one time (one clock read, one pack) in one
+        write to the file's buffer; not flushed (see flush()). Each is withheld, stripped and capped as record()
+        does it. Returns how many were written.
+
+        One stamp for a batch: its packets left in one write (or came in one read), so they happened at the
+        same instant as far as the log's microseconds can tell; the cost per packet is then a few operations,
+        which at the SITL's thousands of packets a second was a fifth of the lockstep plant's CPU time."""
+        if self.stopped is not None:
+            self.dropped += len(packets)
+            return 0
+        if self._file is None:
+            raise ValueError(f"{self.path}: recorder is closed")
+        stamp = _STAMP.pack(self._clock_us() if timestamp_us is None else timestamp_us)
+        parts: list[bytes] = []
+        size = 0
+        for index, packet in enumerate(packets):
+            data = self._kept(packet)
+            if data is None:
+                continue
+            n = len(data) + _STAMP.size
+            if self.max_bytes is not None and self.bytes_written + size + n > self.max_bytes:
+                self._write_parts(parts, size)  # the whole records before the cap stay
+                self._stop(
+                    f"{self.path}: the recording reached its cap (--max-log-mb {self.max_bytes / 1e6:g}) after "
+                    f"{self.records} records; it stops here, the flight goes on"
+                )
+                self.dropped += len(packets) - index  # this one and the rest of the batch
+                return len(parts) // 2
+            # The timestamp and its packet go into the buffer together: a follower (mavlogdump -f) reading the
+            # file while it grows never waits on a timestamp whose packet is still in our buffer.
+            parts.append(stamp)
+            parts.append(data)
+            size += n
+        return len(parts) // 2 if self._write_parts(parts, size) else 0
+
+    def _kept(self, packet: bytes) -> bytes | None:
+        """The bytes a packet is recorded as (without a signature), or None when it is withheld (counted)."""
+        if len(packet) >= _V2_HEADER_LEN and packet[0] == mavlink.PROTOCOL_MARKER_V2:
+            # The common case inline (an unsigned MAVLink 2 packet): no copy, no CRC.
+            msgid = packet[7] | (packet[8] << 8) | (packet[9] << 16)
+            signed = packet[2] & IFLAG_SIGNED
+        else:
+            msgid, signed = packet_msgid(packet), 0
+        if msgid == _SETUP_SIGNING:
+            self.skipped_setup_signing += 1
+            return None
+        stripped = strip_signature(packet) if signed else bytes(packet)
+        if stripped is None:
+            self.skipped_unknown_signed += 1
+        return stripped
+
+    def _write_parts(self, parts: list[bytes], size: int) -> bool:
+        """Append whole records (timestamp, packet pairs) in one write; False (and the recording stopped) on an
+        OSError, those records counted dropped."""
+        if not parts or self._file is None:
+            return True
+        try:
+            self._file.write(b"".join(parts))
+        except OSError as exc:
+            self._stop_on_error(exc)
+            self.dropped += len(parts) // 2
+            return False
+        self.bytes_written += size
+        self.records += len(parts) // 2
         return True
 
     def flush(self) -> None:
