@@ -64,7 +64,7 @@ from typing import Any, ClassVar, Literal, Self
 from mavlink_bridge.addresses import LOOPBACK, LinkError, check_address
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.signing import SignatureVerifier, enable_signing, follow_wall_clock
-from mavlink_bridge.struct_codec import Codec, FrameParser, Layout
+from mavlink_bridge.struct_codec import Codec, FrameParser, Layout, Values
 from mavlink_bridge.tlog import TlogRecorder
 
 Kind = Literal["udpin", "udpout", "tcpin", "tcp"]
@@ -311,6 +311,15 @@ class Link(ABC):
         frame = layout.pack(fields, mav.seq, mav.srcSystem, mav.srcComponent)
         mav.seq = (mav.seq + 1) % 256
         self._write(frame)
+
+    def send_values(self, values: Values) -> None:
+        """The frame send(values.message()) would send: packed by the layout's struct on an unsigned link (as
+        send_fields), through the message object and pymavlink's signing on a signed one. NoPeerError as send();
+        OverflowError for a finite float beyond float32, as pymavlink's pack raises it."""
+        if self._signs:
+            self.send(values.message())
+        else:
+            self.send_fields(values.layout, values.fields)
 
     def _require_peer(self) -> None:
         if not self.has_peer:

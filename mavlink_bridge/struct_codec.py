@@ -30,7 +30,7 @@ import collections
 import re
 import struct
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 from mavlink_bridge.generated import ndido as mavlink
 
@@ -159,6 +159,20 @@ class Layout:
     def decode(self, payload: bytes, system: int, component: int, seq: int, frame: bytes) -> Any:
         """A record of the message of a checked frame."""
         return _new_tuple(self.record, (*self.unpack(payload), system, component, seq, frame))
+
+
+class Values(NamedTuple):
+    """A message as its layout and field values (in the generated constructor's order): what Link.send_values
+    packs with the layout's struct, without a pymavlink message object; message() builds that object."""
+
+    layout: Layout
+    fields: tuple[Any, ...]
+
+    def message(self) -> Any:
+        return self.layout.cls(*self.fields)
+
+    def get_type(self) -> str:
+        return self.layout.name
 
 
 class Codec:

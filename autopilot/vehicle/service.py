@@ -87,6 +87,7 @@ from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.identities import AUTOPILOT_COMPONENT, AUTOPILOT_SYSTEM, PLANT_ENDPOINT, VEHICLE_GCS_ENDPOINTS
 from mavlink_bridge.link import Link, LinkStats, NoPeerError
 from mavlink_bridge.statustext import StatusTextSender
+from mavlink_bridge.struct_codec import Values
 from ndido_process.realtime import GarbageSchedule, spin_until, wait_timeout
 
 HEARTBEAT_PERIOD_S = 1.0
@@ -253,15 +254,19 @@ class AutopilotService:
             self._send_on(link, msg)
 
     def _send_on(self, peer: GcsPeer, msg: Any) -> None:
+        """msg (a pymavlink message object, or telemetry's Values of a fast stream) on peer's link."""
         if msg is None:
             return
         try:
-            peer.link.send(msg)
+            if type(msg) is Values:
+                peer.link.send_values(msg)  # the same frame, packed by struct (telemetry.FAST_STREAMS)
+            else:
+                peer.link.send(msg)
         except NoPeerError:
             pass  # udpin before a GCS spoke, a TCP client gone: nobody to tell
         except OverflowError:  # a finite float beyond float32 (extreme sensor input): sent clamped to FLT_MAX
             with contextlib.suppress(NoPeerError):
-                peer.link.send(clamp_float32_fields(msg))
+                peer.link.send(clamp_float32_fields(msg.message() if type(msg) is Values else msg))
         except Exception:  # an unencodable field must cost one message, never the loop
             peer.content_errors += 1
             self._log_exception("cannot send %s", msg.get_type())
@@ -623,7 +628,7 @@ class AutopilotService:
         """A stream's message for peer: SYS_STATUS reports that link's own figures, the others are the vehicle's."""
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             return self.builder.sys_status(self.link_status(peer))
-        return self.builder.build(msg_id)
+        return self.builder.prepare(msg_id)
 
     def _flush_telemetry(self, now: float) -> None:
         for peer in self.links.peers:

@@ -28,6 +28,7 @@ from flight_model.airframe import GRAVITY_M_S2
 from flight_model.kinematics import body_to_ned
 from mavlink_bridge.generated import ndido as mavlink
 from mavlink_bridge.geodesy import north_east_m
+from mavlink_bridge.struct_codec import Codec, Values
 
 STOPPED = -1  # a stream's interval when it is off
 FLOAT32_MAX = 3.4028234663852886e38
@@ -73,6 +74,23 @@ PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 # which is how QGroundControl reads them; MAV_SYS_STATUS_SENSOR_BATTERY is not present.
 VOLTAGE_NOT_SENT, CURRENT_NOT_SENT, REMAINING_NOT_SENT = 0xFFFF, -1, -1
 UNKNOWN_COVARIANCE = [math.nan] + [0.0] * 20  # ODOMETRY: "If unknown, assign NaN value to first element"
+# The streams a GCS asks at up to 100 Hz, built as field values and packed with each message's precompiled struct
+# (mavlink_bridge.struct_codec, byte for byte pymavlink's frame) rather than through a pymavlink message object:
+# at 100 Hz of three streams the objects and pymavlink's generic pack were most of a lockstep period's telemetry.
+# The rest (1 Hz and slower, or on request) keep pymavlink's objects.
+FAST_STREAMS = Codec(
+    (
+        "ATTITUDE",
+        "ATTITUDE_QUATERNION",
+        "HIGHRES_IMU",
+        "VFR_HUD",
+        "GLOBAL_POSITION_INT",
+        "SERVO_OUTPUT_RAW",
+        "NDIDO_OBSERVER",
+        "NDIDO_FLIGHT_STATE",
+    )
+)
+_ZERO_Q = (0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -157,17 +175,23 @@ class TelemetryBuilder:
         self.fc = computer
         self.clock = clock
         self._link_status = link_status
+        # FAST_STREAMS' messages as field values (their constructors' order), each with its layout.
+        self.fields: dict[int, tuple[Any, Callable[[], tuple[Any, ...]]]] = {
+            layout.msg_id: (layout, values)
+            for layout, values in (
+                (FAST_STREAMS["ATTITUDE"], self.attitude),
+                (FAST_STREAMS["ATTITUDE_QUATERNION"], self.attitude_quaternion),
+                (FAST_STREAMS["HIGHRES_IMU"], self.highres_imu),
+                (FAST_STREAMS["VFR_HUD"], self.vfr_hud),
+                (FAST_STREAMS["GLOBAL_POSITION_INT"], self.global_position_int),
+                (FAST_STREAMS["SERVO_OUTPUT_RAW"], self.servo_output_raw),
+                (FAST_STREAMS["NDIDO_OBSERVER"], self.ndido_observer),
+                (FAST_STREAMS["NDIDO_FLIGHT_STATE"], self.ndido_flight_state),
+            )
+        }
         self.builders: dict[int, Callable[[], Any]] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             mavlink.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self.attitude_quaternion,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: self.attitude,
-            mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: self.highres_imu,
-            mavlink.MAVLINK_MSG_ID_VFR_HUD: self.vfr_hud,
-            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
-            mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self.servo_output_raw,
-            mavlink.MAVLINK_MSG_ID_NDIDO_OBSERVER: self.ndido_observer,
-            mavlink.MAVLINK_MSG_ID_NDIDO_FLIGHT_STATE: self.ndido_flight_state,
             mavlink.MAVLINK_MSG_ID_NDIDO_MANEUVER_STATUS: self.maneuver_status,
             mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
             mavlink.MAVLINK_MSG_ID_ODOMETRY: self.odometry,
@@ -177,6 +201,16 @@ class TelemetryBuilder:
         }
 
     def build(self, msg_id: int) -> Any | None:
+        """The message msg_id as a pymavlink message object (None if it is not one we build)."""
+        values = self.prepare(msg_id)
+        return values.message() if isinstance(values, Values) else values
+
+    def prepare(self, msg_id: int) -> Any | None:
+        """The message msg_id ready to send: FAST_STREAMS' as Values (Link.send_values packs them), the others as
+        pymavlink message objects; None if it is not one we build."""
+        fast = self.fields.get(msg_id)
+        if fast is not None:
+            return Values(fast[0], fast[1]())
         builder = self.builders.get(msg_id)
         return None if builder is None else builder()
 
@@ -237,24 +271,24 @@ class TelemetryBuilder:
         config = self.fc.config
         return autopilot_version(f"{config.name}/rig" if config.rig else config.name)
 
-    def attitude(self) -> Any:
+    # --- FAST_STREAMS: field values in the generated constructor's order --------------------------
+
+    def attitude(self) -> tuple[Any, ...]:
         roll, pitch, yaw = self.fc.plant_data.euler()
-        g = self.fc.plant_data.sensors[ms.S_GYRO : ms.S_GYRO + 3]
-        return mavlink.MAVLink_attitude_message(self.clock.time_boot_ms, roll, pitch, yaw, g[0], g[1], g[2])
+        g = self.fc.plant_data.sensors[ms.S_GYRO : ms.S_GYRO + 3].tolist()
+        return (self.clock.time_boot_ms, roll, pitch, yaw, g[0], g[1], g[2])
 
-    def attitude_quaternion(self) -> Any:
-        q = self.fc.plant_data.sensors[ms.S_QUAT : ms.S_QUAT + 4]
-        g = self.fc.plant_data.sensors[ms.S_GYRO : ms.S_GYRO + 3]
-        return mavlink.MAVLink_attitude_quaternion_message(
-            self.clock.time_boot_ms, q[0], q[1], q[2], q[3], g[0], g[1], g[2], [0.0, 0.0, 0.0, 0.0]
-        )
+    def attitude_quaternion(self) -> tuple[Any, ...]:
+        q = self.fc.plant_data.sensors[ms.S_QUAT : ms.S_QUAT + 4].tolist()
+        g = self.fc.plant_data.sensors[ms.S_GYRO : ms.S_GYRO + 3].tolist()
+        return (self.clock.time_boot_ms, q[0], q[1], q[2], q[3], g[0], g[1], g[2], _ZERO_Q)
 
-    def highres_imu(self) -> Any:
+    def highres_imu(self) -> tuple[Any, ...]:
         imu = self.fc.plant_data.imu
         updated = 0x1E3F  # acc, gyro, abs/diff pressure, pressure altitude, temperature (no magnetometer)
         if imu is None:
-            return mavlink.MAVLink_highres_imu_message(self.clock.time_us, *([0.0] * 13), 0, 0)
-        return mavlink.MAVLink_highres_imu_message(
+            return (self.clock.time_us, *([0.0] * 13), 0, 0)
+        return (
             self.clock.time_us,
             imu.xacc,
             imu.yacc,
@@ -273,25 +307,23 @@ class TelemetryBuilder:
             0,
         )
 
-    def vfr_hud(self) -> Any:
+    def vfr_hud(self) -> tuple[Any, ...]:
         vn, ve, vd = self.fc.plant_data.velocity_ned()
         _, _, yaw = self.fc.plant_data.euler()
         heading = clamp_int(math.degrees(yaw) % 360.0, 0, 359)
         thrust_max = self.fc.flight.thrust_range[1]
         throttle = clamp_int(100.0 * self.fc.flight.command[6] / thrust_max, 0, 100)
-        return mavlink.MAVLink_vfr_hud_message(
-            self.fc.plant_data.airspeed, math.hypot(vn, ve), heading, throttle, self.fc.plant_data.altitude, -vd
-        )
+        return (self.fc.plant_data.airspeed, math.hypot(vn, ve), heading, throttle, self.fc.plant_data.altitude, -vd)
 
-    def global_position_int(self) -> Any:
+    def global_position_int(self) -> tuple[Any, ...]:
         st = self.fc.plant_data.state
         _, _, yaw = self.fc.plant_data.euler()
         hdg = clamp_int(math.degrees(yaw) % 360.0 * 100.0, 0, 35999)
         if st is None:
-            return mavlink.MAVLink_global_position_int_message(self.clock.time_boot_ms, 0, 0, 0, 0, 0, 0, 0, hdg)
+            return (self.clock.time_boot_ms, 0, 0, 0, 0, 0, 0, 0, hdg)
         home = self.fc.home
         relative = st.alt - (home.alt_mm if home is not None else 0)
-        return mavlink.MAVLink_global_position_int_message(
+        return (
             self.clock.time_boot_ms,
             st.lat,
             st.lon,
@@ -365,18 +397,18 @@ class TelemetryBuilder:
             quality,
         )
 
-    def servo_output_raw(self) -> Any:
+    def servo_output_raw(self) -> tuple[Any, ...]:
         """Surfaces as 1000-2000 us (1500 centred, the ends at the position limits); servo 7 the throttle."""
         u = self.fc.flight.command
         limits = self.fc.flight.limits
         pwm = [clamp_int(1500.0 + 500.0 * u[j] / limits[j], 1000, 2000) for j in range(6)]
         thrust_max = self.fc.flight.thrust_range[1]
         pwm.append(clamp_int(1000.0 + 1000.0 * u[6] / thrust_max, 1000, 2000))
-        return mavlink.MAVLink_servo_output_raw_message(self.clock.time_us & 0xFFFFFFFF, 0, *pwm, 0)
+        return (self.clock.time_us & 0xFFFFFFFF, 0, *pwm, 0)
 
-    def ndido_observer(self) -> Any:
+    def ndido_observer(self) -> tuple[Any, ...]:
         tl = self.fc.flight.telemetry
-        return mavlink.MAVLink_ndido_observer_message(
+        return (
             self.clock.time_us,
             tl[TL_D_HAT : TL_D_HAT + 3].tolist(),
             tl[TL_OMEGA_C : TL_OMEGA_C + 3].tolist(),
@@ -386,14 +418,14 @@ class TelemetryBuilder:
             self.fc.flight.saturation,
         )
 
-    def ndido_flight_state(self) -> Any:
+    def ndido_flight_state(self) -> tuple[Any, ...]:
         """The period's flow and flight-path angles as the controller saw them, its setpoint and its
         actuator commands: one message per period holds a whole row of a maneuver's tracking record."""
-        s = self.fc.plant_data.sensors
+        s = self.fc.plant_data.sensors.tolist()  # Python floats: one conversion, not one numpy scalar per field
         tl = self.fc.flight.telemetry
         _, pitch, _ = self.fc.plant_data.euler()
         flight = self.fc.flight
-        return mavlink.MAVLink_ndido_flight_state_message(
+        return (
             self.clock.time_us,
             s[ms.S_ALPHA],
             s[ms.S_BETA],
