@@ -144,3 +144,22 @@ def test_record_many_stamps_a_batch_once_withholds_and_caps_per_record(tmp_path:
         assert rec.record_many(packets) == 0
         assert rec.dropped == 4
     assert len(capped.read_bytes()) == 2 * record_len
+
+
+def test_the_builders_values_are_whole_messages_that_pymavlink_packs_the_same() -> None:
+    """Every fast stream's values, as the vehicle builds them, name every field of the message (extensions too:
+    a short tuple packs nothing) and pack to pymavlink's frame of the same message."""
+    from autopilot.vehicle import telemetry as tm
+    from autopilot.vehicle.airframe_config import AirframeConfig
+    from autopilot.vehicle.flight_computer import FlightComputer
+
+    config = AirframeConfig.load("full-scale")
+    computer = FlightComputer(config, config.trim(config.default), "ndi-do", True, lambda s, t: None, lambda o, n: None)
+    builder = tm.TelemetryBuilder(computer, tm.PeriodClock(time_us=123_456_789), lambda: tm.LinkStatus())
+    for msg_id, (layout, _) in builder.fields.items():
+        values = builder.prepare(msg_id)
+        assert isinstance(values, Values) and values.layout is layout
+        assert len(values.fields) == len(layout.cls.fieldnames), layout.name
+        encoder = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        assert layout.pack(values.fields, 0, 1, 1) == builder.build(msg_id).pack(encoder), layout.name
+    assert set(builder.fields) == set(FAST_STREAMS.layouts)

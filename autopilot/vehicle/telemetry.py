@@ -91,6 +91,7 @@ FAST_STREAMS = Codec(
     )
 )
 _ZERO_Q = (0.0, 0.0, 0.0, 0.0)
+_UNUSED_SERVOS = (0,) * 8  # SERVO_OUTPUT_RAW's servo9_raw..servo16_raw: a values tuple has every field
 
 
 @dataclass
@@ -404,7 +405,7 @@ class TelemetryBuilder:
         pwm = [clamp_int(1500.0 + 500.0 * u[j] / limits[j], 1000, 2000) for j in range(6)]
         thrust_max = self.fc.flight.thrust_range[1]
         pwm.append(clamp_int(1000.0 + 1000.0 * u[6] / thrust_max, 1000, 2000))
-        return (self.clock.time_us & 0xFFFFFFFF, 0, *pwm, 0)
+        return (self.clock.time_us & 0xFFFFFFFF, 0, *pwm, 0, *_UNUSED_SERVOS)  # servo8, then servo9-16 (extensions)
 
     def ndido_observer(self) -> tuple[Any, ...]:
         tl = self.fc.flight.telemetry
