@@ -163,3 +163,28 @@ def test_the_builders_values_are_whole_messages_that_pymavlink_packs_the_same() 
         encoder = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         assert layout.pack(values.fields, 0, 1, 1) == builder.build(msg_id).pack(encoder), layout.name
     assert set(builder.fields) == set(FAST_STREAMS.layouts)
+
+
+def test_a_fast_stream_beyond_float32_is_sent_clamped_not_lost() -> None:
+    """The service's send of Values: pack's OverflowError (a finite float beyond float32) costs nothing but the
+    clamp, as it did with the message objects (clamp_float32_fields on the message the values make)."""
+    from types import SimpleNamespace
+
+    from autopilot.vehicle.service import AutopilotService
+    from autopilot.vehicle.telemetry import FLOAT32_MAX
+
+    sock, port = _receiver()
+    link = Link.udpout("127.0.0.1", port, source_system=1, source_component=1)
+    try:
+        peer = SimpleNamespace(link=link, content_errors=0)
+        values = Values(
+            FAST_STREAMS["NDIDO_OBSERVER"], (5, [1e39, -1e300, math.nan], [0.0] * 3, [math.inf] * 3, 0, 1, 0)
+        )
+        AutopilotService._send_on(SimpleNamespace(), peer, values)  # type: ignore[arg-type]
+        msg = mavlink.MAVLink(None, 0, 0).parse_char(sock.recv(4096))
+        assert msg.get_type() == "NDIDO_OBSERVER" and msg.time_usec == 5 and peer.content_errors == 0
+        assert msg.d_hat[:2] == [pytest.approx(FLOAT32_MAX, rel=1e-7), pytest.approx(-FLOAT32_MAX, rel=1e-7)]
+        assert math.isnan(msg.d_hat[2]) and msg.x_c == [math.inf] * 3
+    finally:
+        link.close()
+        sock.close()
