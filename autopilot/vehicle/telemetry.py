@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -200,11 +201,13 @@ class TelemetryBuilder:
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
             mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
         }
+        for msg_id, (layout, values) in self.fields.items():  # every message built, as an object (REQUEST_MESSAGE)
+            self.builders[msg_id] = partial(_message, layout, values)
 
     def build(self, msg_id: int) -> Any | None:
         """The message msg_id as a pymavlink message object (None if it is not one we build)."""
-        values = self.prepare(msg_id)
-        return values.message() if isinstance(values, Values) else values
+        builder = self.builders.get(msg_id)
+        return None if builder is None else builder()
 
     def prepare(self, msg_id: int) -> Any | None:
         """The message msg_id ready to send: FAST_STREAMS' as Values (Link.send_values packs them), the others as
@@ -452,6 +455,11 @@ class TelemetryBuilder:
         return mavlink.MAVLink_ndido_maneuver_status_message(
             self.clock.time_boot_ms, r.upload_id, r.state, float(np.float32(r.time_in_maneuver)), r.progress, name
         )
+
+
+def _message(layout: Any, values: Callable[[], tuple[Any, ...]]) -> Any:
+    """A fast stream's message as a pymavlink object (its layout's class on the values)."""
+    return layout.cls(*values())
 
 
 # --- fields that must always encode ------------------------------------------------------------
