@@ -32,7 +32,7 @@ The GCS reads every datagram but decodes only the few it needs (the ATTITUDE tim
 payload, COMMAND_ACK, STATUSTEXT, HEARTBEAT): on a 2-core machine a GCS that decoded 15 k messages/s would
 take the CPU the SITL is being timed on. A benchmark: it prints figures and ratios; the lockstep case also prints
 issue 25's verdict, PASS or FAIL, of its 0.8 share with the load average beside it.
-Run: `.venv/bin/python bench/sitl_timing.py [--seconds 30] [--only lockstep|realtime|flood] [--json]`.
+Run: `.venv/bin/python bench/sitl_timing.py [--seconds 30] [--only lockstep|realtime|flood] [--repeats N] [--json]`.
 """
 
 from __future__ import annotations
@@ -729,6 +729,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--ceiling-seconds", type=float, default=5.0, help="lockstep: each bare exchange run's length (default 5)"
     )
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="lockstep: runs (each with its own bare exchanges); the verdict is the median's",
+    )
     parser.add_argument("--flood-seconds", type=float, default=5.0, help="flood: its length (default 5)")
     parser.add_argument("--flood-rate", type=float, default=30000.0, help="flood: datagrams/s (default 30000)")
     parser.add_argument("--bare-peer", type=int, help=argparse.SUPPRESS)  # the bare exchange's child
@@ -739,6 +745,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--log-dir", type=Path, help="keep the runs' logs here (default: a temporary directory)")
     args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error(f"--repeats {args.repeats}: at least 1 run")
     if args.bare_peer is not None:
         bare_peer(args.bare_peer)
         return
@@ -750,11 +758,25 @@ def main(argv: list[str] | None = None) -> None:
         else:
             tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="sitl-timing-"))
         if args.only in (None, "lockstep"):
-            (Path(tmp) / "lockstep").mkdir(exist_ok=True)
-            lockstep = run_lockstep(args.sim_seconds, args.sensors, Path(tmp) / "lockstep", args.ceiling_seconds)
-            out["lockstep"] = asdict(lockstep)
-            if not args.json:
-                print_lockstep(lockstep)
+            runs = []
+            for i in range(args.repeats):
+                (Path(tmp) / f"lockstep-{i}").mkdir(exist_ok=True)
+                runs.append(
+                    run_lockstep(args.sim_seconds, args.sensors, Path(tmp) / f"lockstep-{i}", args.ceiling_seconds)
+                )
+                if not args.json:
+                    print_lockstep(runs[-1])
+            # On a loaded machine one run's share moves by a third: the verdict is the median run's.
+            median = sorted(runs, key=lambda r: r.ceiling_share)[len(runs) // 2]
+            out["lockstep"] = asdict(median)
+            out["lockstep_runs"] = [asdict(r) for r in runs]
+            if not args.json and len(runs) > 1:
+                shares = ", ".join(f"{r.ceiling_share:.2f}" for r in runs)
+                verdict = "PASS" if median.ceiling_share >= median.target_share else "FAIL"
+                print(
+                    f"lockstep, {len(runs)} runs: shares {shares}; median {median.ceiling_share:.2f} "
+                    f"(target {median.target_share:g}): {verdict}"
+                )
         if args.only in (None, "realtime"):
             (Path(tmp) / "realtime").mkdir(exist_ok=True)
             realtime = run_realtime(args.seconds, args.sensors, Path(tmp) / "realtime", args.floor_seconds)
