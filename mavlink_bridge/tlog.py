@@ -11,6 +11,9 @@ What we change on the way in:
   alone would leave the "signed" incompat flag set, and the flag is covered by the CRC, so we clear
   the flag and recompute the CRC with the message's CRC_EXTRA. A signed packet whose message ID is
   not in our dialect has no known CRC_EXTRA and is skipped (counted in `skipped_unknown_signed`).
+Stamps: a Link records a sent batch (one write on the wire) and each read's messages with `record_many`, one
+clock read and one stamp for all of them, in one write to the file's buffer: they happened at the same instant as
+far as the log can tell, and a record costs a few operations instead of a clock read, a pack and a write each.
 Flushing: a Link flushes once per received batch (one poll's drain) and once per sent batch; a recorder
 made with `max_flush_delay_s` (the SITL's, at thousands of packets a second) flushes at most that often.
 A process killed mid-write leaves a truncated last record, which readers stop at; nothing before it is lost
