@@ -103,6 +103,14 @@ def _arranger(wire: list[tuple[int, bool]]) -> Callable[[Sequence[Any]], tuple[A
     return eval(f"lambda f: ({items},)", {})  # the source is built here from integers only
 
 
+def _gatherer(spans: list[tuple[int, int | None]]) -> Callable[[Sequence[Any]], tuple[Any, ...]]:
+    """_arranger's inverse: a function of the wire-ordered flat values returning the constructor-ordered fields,
+    arrays as tuples, for spans = [(start, end or None for a scalar), ...] per constructor field. Compiled from its
+    source as _arranger is (``lambda f: (f[0], f[1:5], f[5], ...)``): a per-field loop was a third of a parse."""
+    items = ", ".join(f"f[{start}]" if end is None else f"f[{start}:{end}]" for start, end in spans)
+    return eval(f"lambda f: ({items},)", {})  # the source is built here from integers only
+
+
 class Layout:
     """One message's wire layout (from the generated class `cls`): pack its frame, unpack its payload."""
 
@@ -126,6 +134,7 @@ class Layout:
             spans[name] = (start, start + n if n else None)
             start += max(n, 1)
         self._spans = [spans[name] for name in cls.fieldnames]  # per constructor field: (start, end or None)
+        self._from_wire = _gatherer(self._spans)
         # The common case needs no rearranging: scalars only, constructor order = wire order.
         self._flat = all(n == 0 for n in cls.array_lengths) and list(cls.fieldnames) == list(cls.ordered_fieldnames)
         self._to_wire = _arranger(
@@ -152,9 +161,7 @@ class Layout:
         pymavlink does with a newer sender's extensions), in the constructor's order, arrays as tuples."""
         short = self._size - len(payload)
         flat = self._unpack_from(payload + self._padding[:short] if short > 0 else payload)
-        if self._flat:
-            return flat
-        return tuple([flat[s] if e is None else flat[s:e] for s, e in self._spans])
+        return flat if self._flat else self._from_wire(flat)
 
     def decode(self, payload: bytes, system: int, component: int, seq: int, frame: bytes) -> Any:
         """A record of the message of a checked frame."""
