@@ -238,6 +238,33 @@ def _active_set(ws, v0, v1, v2, e, tol):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def about_preferred_point(g_matrix, base, mask, demand, levels, preferred, shifted):
+    """Restate the demand about the preferred point: preferred[6] = u_p (rad), u* = base with each left/right pair's
+    antisymmetric part removed, the pairs being surfaces (0, 1), (2, 3), (4, 5) (every airframe file's order: inner,
+    outer elevons, tip rudders); shifted[0:3] = demand + G (u* - u_p) and shifted[3:6] = levels + G (u* - u_p) (N m),
+    so that allocating them about u_p solves the same G (u - u*) = v with W_u (u - u_p) fixing the null space.
+
+    Taken about u* itself (Eq. 20's increment) the null space of six surfaces for three moments is pulled nowhere: it
+    random-walks with every roll and yaw demand. After a climbing turn on the design plant the inner elevons sat at
+    -14/+11 deg and the outer at +12/-1 deg, cancelling each other's roll, and the tip rudders at -2/+2 deg, wings
+    level at zero rates: travel the next lateral demand no longer had (docs/control-laws.md, "Low energy (issue
+    24)"). QCAT's wls_alloc takes u_p as the preferred position; ours is u*'s symmetric part, so the lateral null
+    space returns to zero differential, and a symmetric (longitudinal) flight, whose u* has no antisymmetric part,
+    allocates exactly as before."""
+    for j in range(0, N_SURFACES, 2):
+        left = base[j] if math.isfinite(base[j]) else 0.0
+        right = base[j + 1] if math.isfinite(base[j + 1]) else 0.0
+        preferred[j] = preferred[j + 1] = 0.5 * (left + right)
+    for k in range(3):
+        shift = 0.0
+        for j in range(N_SURFACES):
+            if (mask >> j) & 1 and math.isfinite(base[j]):
+                shift += g_matrix[k, j] * (base[j] - preferred[j])
+        shifted[k] = demand[k] + shift
+        shifted[3 + k] = levels[k] + shift
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _allocate(g_matrix, demand, base, limits, lower, upper, mask, sigma_floor, axis_weights, gamma, damping, ws, out):
     """The weighted problem above for these axis weights, into out[6]; returns whether any surface is saturated.
 

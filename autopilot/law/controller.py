@@ -25,7 +25,12 @@ from autopilot.law import air_data, incremental, sliding_mode
 from autopilot.law import envelope_protection as envelope
 from autopilot.law import extended_state_observer as eso
 from autopilot.law import parameters as prm
-from autopilot.law.allocate_surfaces import ALLOC_WORK_ROWS, allocate_with_nose_down_priority, axis_authority
+from autopilot.law.allocate_surfaces import (
+    ALLOC_WORK_ROWS,
+    about_preferred_point,
+    allocate_with_nose_down_priority,
+    axis_authority,
+)
 from autopilot.law.altitude_hold import altitude_hold_gamma
 from autopilot.law.disturbance_observer import disturbance_estimate, inertia_solve, inertia_times, observer_update
 from autopilot.law.hedging import acceleration_deficit, hedge_update
@@ -149,7 +154,8 @@ _W_ALLOC = 30  # the allocator's active-set workspace (ALLOC_WORK_ROWS rows)
 _W_HOLD = _W_ALLOC + ALLOC_WORK_ROWS  # the nose-down priority's levels (N m) and the protection's pitch rate (rad/s)
 # The rate loop's lag-compensation ratios rho this period (1: none) and the inner loop's bandwidths the hedge models.
 _W_LEAD = _W_HOLD + 1
-N_WORK_ROWS = _W_LEAD + 1
+_W_PREF = _W_LEAD + 1  # the allocation's preferred point u_p, and [demand, levels] restated about it (N m)
+N_WORK_ROWS = _W_PREF + 2
 
 
 RATE_BOX_IN_QP = prm.TABLE[prm.ALLOC_RATE_BOX].values.index("in-qp")
@@ -500,6 +506,9 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
         else:
             cstate[CS_ALT_INT] = 0.0
         nz_protected = env_limits[1]
+        if mode == MODE_TRAJECTORY:  # the stall margin of 1 g at V_min (issue 24: a 4 g pull at 120 m/s departed)
+            env_limits[1] = min(nz_protected, envelope.stall_margin_load_factor(speed, speed_floor))
+        nz_envelope = env_limits[1]
         if mode == MODE_RECOVER:
             s_c[1], s_c[2] = 0.0, chi  # level, on the course flown: no lateral demand (recovery)
             env_limits[1] = min(nz_protected, pull_limit(mu, params[prm.ENV_NZ_MAX]))  # roll first, then pull
@@ -537,7 +546,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
         )
         if alpha_cut:
             cuts |= PROTECT_ALPHA
-        if load_cut and env_limits[1] >= nz_protected:  # the recovery's roll-first hold is not the envelope's
+        if load_cut and env_limits[1] >= nz_envelope:  # the recovery's roll-first hold is not the envelope's
             cuts |= PROTECT_LOAD_FACTOR
         if bank_cut:
             cuts |= PROTECT_BANK
@@ -663,12 +672,14 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
     pitch_gain = params[prm.ADRC_W_C] if law == prm.LAW_ADRC else bandwidths[1]
     levels[0], levels[2] = -f_term[0] - d_hat[0], -f_term[2] - d_hat[2]
     levels[1] = vec_a[1] + lead[1] * iyy * pitch_gain * (q_prot - omega_c[1]) if nose_down else 0.0  # rho_q: as v
+    preferred, shifted = work[_W_PREF], work[_W_PREF + 1]  # about u*'s symmetric part: no lateral null-space drift
+    about_preferred_point(g_matrix, base, mask, vec_a, levels, preferred, shifted)
     saturated = allocate_with_nose_down_priority(
         g_matrix,
-        vec_a,
-        levels,
+        shifted[0:3],
+        shifted[3:6],
         nose_down,
-        base,
+        preferred,
         limits,
         lower,
         upper,

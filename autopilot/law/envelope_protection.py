@@ -15,7 +15,8 @@ ENV_NZ_MAX, ENV_MU_MAX and ENV_VS_FACTOR (docs/control-laws.md, "Envelope protec
 - trajectory and recover: the outer loop's own normal-acceleration and bank limits (outer_loop), with
   alpha_c within min(ENV_ALPHA_MAX, the lift curve's front side); they never command a speed below
   V_min = ENV_VS_FACTOR x the 1 g stall speed, and below it give up the climb for the speed
-  (sustainable_climb).
+  (sustainable_climb). The trajectory mode's normal-acceleration demand is also held to (V / V_min)^2 g, the
+  stall margin of 1 g at V_min (stall_margin_load_factor, ArduPlane's stall prevention).
 - rates and aero-angles: below V_min the thrust command is the engine's maximum (Airbus's alpha floor gives
   TOGA thrust).
 On the rig the support carries the load and holds the speed: only the alpha limit applies there.
@@ -53,6 +54,22 @@ def sustainable_climb(rho, speed, alpha, surfaces, P, tables, coeffs):
     _, drag = lift_drag(alpha, qs, surfaces, P, tables, coeffs)
     weight = P[af.P_MASS] * P[af.P_GRAVITY]
     return math.asin(min(max((P[af.P_THRUST_MAX] * math.cos(alpha) - drag) / weight, -1.0), 1.0))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def stall_margin_load_factor(speed, speed_floor):
+    """The load factor (g) that keeps the wing's stall margin at the speed floor's: n <= (V / V_min)^2, +inf
+    without a floor (the speed protection lifted, or the rig).
+
+    At V_min = ENV_VS_FACTOR V_s the wing flies 1 g at CL_max / ENV_VS_FACTOR^2; pulling n g at V asks for
+    CL = n (V_min / V)^2 times that, so the limit holds every manoeuvre at or below the lift coefficient of 1 g at
+    V_min. This is ArduPlane's stall prevention (Plane::update_load_factor: the bank limited so that
+    1 / cos(roll) <= (V / AIRSPEED_MIN)^2), applied here to the whole normal-acceleration demand (docs/control-laws.md,
+    "Low energy (issue 24)"). Below V_min it is under 1 g: the flight path bends down and the speed comes back."""
+    if speed_floor <= 0.0:
+        return math.inf
+    ratio = speed / speed_floor
+    return ratio * ratio
 
 
 @numba.njit(cache=True, error_model="numpy")
