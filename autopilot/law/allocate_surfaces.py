@@ -54,6 +54,7 @@ import math
 import numba
 
 N_SURFACES = 6
+ALL_SURFACES = (1 << N_SURFACES) - 1  # ALLOC_MASK with every surface active
 MAX_ITERATIONS = 100  # QCAT wls_alloc's default imax; a 6-surface problem takes a few (tests: the count)
 
 # Workspace rows (each N_SURFACES wide): the scaled deflection x, its box [lo, hi], each surface's state,
@@ -250,15 +251,20 @@ def about_preferred_point(g_matrix, base, mask, demand, levels, preferred, shift
     level at zero rates: travel the next lateral demand no longer had (docs/control-laws.md, "Low energy (issue
     24)"). QCAT's wls_alloc takes u_p as the preferred position; ours is u*'s symmetric part, so the lateral null
     space returns to zero differential, and a symmetric (longitudinal) flight, whose u* has no antisymmetric part,
-    allocates exactly as before."""
+    allocates exactly as before. With a surface masked (the tunnel test's inner elevons alone) there is no null space
+    to fix, only the damping's pull toward u_p, and u_p stays u* (Eq. 20's)."""
+    every_surface = mask & ALL_SURFACES == ALL_SURFACES
     for j in range(0, N_SURFACES, 2):
+        if not every_surface:
+            preferred[j], preferred[j + 1] = base[j], base[j + 1]
+            continue
         left = base[j] if math.isfinite(base[j]) else 0.0
         right = base[j + 1] if math.isfinite(base[j + 1]) else 0.0
         preferred[j] = preferred[j + 1] = 0.5 * (left + right)
     for k in range(3):
         shift = 0.0
         for j in range(N_SURFACES):
-            if (mask >> j) & 1 and math.isfinite(base[j]):
+            if (mask >> j) & 1 and math.isfinite(base[j]) and math.isfinite(preferred[j]):
                 shift += g_matrix[k, j] * (base[j] - preferred[j])
         shifted[k] = demand[k] + shift
         shifted[3 + k] = levels[k] + shift
