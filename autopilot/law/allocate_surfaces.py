@@ -54,6 +54,7 @@ import math
 import numba
 
 N_SURFACES = 6
+ALL_SURFACES = (1 << N_SURFACES) - 1  # ALLOC_MASK with every surface active
 MAX_ITERATIONS = 100  # QCAT wls_alloc's default imax; a 6-surface problem takes a few (tests: the count)
 
 # Workspace rows (each N_SURFACES wide): the scaled deflection x, its box [lo, hi], each surface's state,
@@ -235,6 +236,38 @@ def _active_set(ws, v0, v1, v2, e, tol):
         if _step_to_first_bound(ws) and not _release_most_negative_multiplier(ws, v0, v1, v2, e, tol):
             return iteration + 1, True
     return MAX_ITERATIONS, False  # the last iterate is feasible; the tests show this is not reached
+
+
+@numba.njit(cache=True, error_model="numpy")
+def about_preferred_point(g_matrix, base, mask, demand, levels, preferred, shifted):
+    """Restate the demand about the preferred point: preferred[6] = u_p (rad), u* = base with each left/right pair's
+    antisymmetric part removed, the pairs being surfaces (0, 1), (2, 3), (4, 5) (every airframe file's order: inner,
+    outer elevons, tip rudders); shifted[0:3] = demand + G (u* - u_p) and shifted[3:6] = levels + G (u* - u_p) (N m),
+    so that allocating them about u_p solves the same G (u - u*) = v with W_u (u - u_p) fixing the null space.
+
+    Taken about u* itself (Eq. 20's increment) the null space of six surfaces for three moments is pulled nowhere: it
+    random-walks with every roll and yaw demand. After a climbing turn on the design plant the inner elevons sat at
+    -14/+11 deg and the outer at +12/-1 deg, cancelling each other's roll, and the tip rudders at -2/+2 deg, wings
+    level at zero rates: travel the next lateral demand no longer had (docs/control-laws.md, "Low energy (issue
+    24)"). QCAT's wls_alloc takes u_p as the preferred position; ours is u*'s symmetric part, so the lateral null
+    space returns to zero differential, and a symmetric (longitudinal) flight, whose u* has no antisymmetric part,
+    allocates exactly as before. With a surface masked (the tunnel test's inner elevons alone) there is no null space
+    to fix, only the damping's pull toward u_p, and u_p stays u* (Eq. 20's)."""
+    every_surface = mask & ALL_SURFACES == ALL_SURFACES
+    for j in range(0, N_SURFACES, 2):
+        if not every_surface:
+            preferred[j], preferred[j + 1] = base[j], base[j + 1]
+            continue
+        left = base[j] if math.isfinite(base[j]) else 0.0
+        right = base[j + 1] if math.isfinite(base[j + 1]) else 0.0
+        preferred[j] = preferred[j + 1] = 0.5 * (left + right)
+    for k in range(3):
+        shift = 0.0
+        for j in range(N_SURFACES):
+            if (mask >> j) & 1 and math.isfinite(base[j]) and math.isfinite(preferred[j]):
+                shift += g_matrix[k, j] * (base[j] - preferred[j])
+        shifted[k] = demand[k] + shift
+        shifted[3 + k] = levels[k] + shift
 
 
 @numba.njit(cache=True, error_model="numpy")
