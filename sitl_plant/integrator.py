@@ -14,6 +14,7 @@ RK4's stability region allows for the plant's fast states is refused (step_stabi
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -142,7 +143,13 @@ def rk4_growth(z: complex) -> float:
 def rk4_boundary(direction: complex) -> float:
     """|z| at which RK4's stability region |R(z)| <= 1 ends along `direction` from the origin (2.785 on the
     negative real axis, 2.828 on the imaginary): the first crossing of a fine scan, refined by bisection."""
-    unit = direction / abs(direction)
+    return _boundary_along(direction / abs(direction))
+
+
+@functools.lru_cache(maxsize=64)
+def _boundary_along(unit: complex) -> float:
+    """rk4_boundary along a unit direction, remembered: a campaign checks every run's step against the same few
+    directions (a real lag's is -1 whatever its time constant), and the scan's 800-odd |R(z)| cost 2 ms a run."""
     r_lo, r_hi = 0.0, 0.0
     for k in range(1, 801):  # |z| to 4: beyond any stable ray of RK4's region
         r_hi = 4.0 * k / 800
