@@ -11,15 +11,19 @@ against the figures, with "holds" or "does not hold" on each plant.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from concurrent.futures import Executor
+from collections.abc import Callable, Mapping
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from autopilot.law.parameters import LAW_NAMES, SMC_SUPER_TWISTING, ParameterSet
 from autopilot.scenario import load_scenario
 from ndido_sim.plant_options import DESIGN_PLANT, TRUTH_PLANT, PlantChoice
 from ndido_sim.run import RunResult, run_with_noise_twin
+
+if TYPE_CHECKING:
+    from ndido_sim.studies.montecarlo.campaign import CampaignMemo
 
 STUDY_PLANTS = {"design": DESIGN_PLANT, "truth": TRUTH_PLANT}
 STUDY_SCENARIOS = ("cobra", "split-s", "rig-aoa-pulse", "tunnel-aoa-pulse")
@@ -84,11 +88,24 @@ def _cell(value, digits: int) -> str:
     return f"{value:.{digits}f}" if _finite(value) is not None else "-"
 
 
-def _margin(law: str, plant: PlantChoice, stop: float, step: float) -> dict:
+def margin_sweep(law: str, plant: PlantChoice, stop: float, step: float) -> dict:
+    """The aero-moment sweep a law's margin is read from (ndido-sim reproduce's own extended sweep of a law is
+    this very sweep: it hands that one to fly_study instead of flying it twice)."""
     from ndido_sim.studies.sweeps import aero_moment_sweep
 
-    summary = aero_moment_sweep(MARGIN_SCENARIO, law, 0.0, stop, step, plant=plant)["summary"]
+    return aero_moment_sweep(MARGIN_SCENARIO, law, 0.0, stop, step, plant=plant)
+
+
+def _margin(sweep: dict) -> dict:
+    summary = sweep["summary"]
     return {k: summary[k] for k in ("tracking_margin", "tracking_margin_beyond_range", "divergence_onset")}
+
+
+def _fly_row(scenario: str, variant: Variant, plant: PlantChoice, keep: bool) -> tuple[dict, RunResult | None]:
+    """fly_variant as an executor task: the row, and the flight only where the caller keeps it (the Cobra
+    figures'): a flight's logs are a megabyte to send back."""
+    result, row = fly_variant(scenario, variant, plant)
+    return row, result if keep else None
 
 
 def _failure(summary: dict) -> str:
@@ -119,26 +136,48 @@ class StudyPlan:
     seed: int
 
 
-def fly_study(plan: StudyPlan, executor: Executor, progress: Callable[[str], None] = lambda _: None) -> StudyFigures:
+def fly_study(
+    plan: StudyPlan,
+    executor: Executor,
+    progress: Callable[[str], None] = lambda _: None,
+    *,
+    sweeps: Mapping[tuple[str, str], Future] | None = None,
+    memo: CampaignMemo | None = None,
+    before_campaigns: Callable[[], None] = lambda: None,
+) -> StudyFigures:
+    """Every flight and margin sweep as a task of `executor` (submitted at once, collected in order), then the
+    campaigns. `sweeps`: {(plant name, law): a future of margin_sweep's document} already under way (reproduce's
+    own extended sweeps); `memo` and `before_campaigns` (called before the first campaign): reproduce's campaigns
+    shared with its Monte Carlo section (CampaignMemo). The figures are those of flying each in turn."""
     from ndido_sim.studies.montecarlo import run_campaign
 
-    figures = StudyFigures()
+    sweeps = dict(sweeps or {})
+    flights: dict[tuple[str, str, str], Future] = {}
     for plant_name, plant in STUDY_PLANTS.items():
+        for scenario in STUDY_SCENARIOS:
+            for variant in VARIANTS:
+                keep = scenario == "cobra" and variant.is_default
+                flights[plant_name, scenario, variant.label] = executor.submit(_fly_row, scenario, variant, plant, keep)
+        for law in LAW_NAMES:
+            if (plant_name, law) not in sweeps:
+                sweeps[plant_name, law] = executor.submit(margin_sweep, law, plant, plan.margin_stop, plan.margin_step)
+    figures = StudyFigures()
+    for plant_name in STUDY_PLANTS:
         progress(f"seven laws on the {plant_name} plant")
         figures.cobra[plant_name] = {}
         by_scenario = figures.flights.setdefault(plant_name, {})
         for scenario in STUDY_SCENARIOS:
             rows = by_scenario.setdefault(scenario, {})
             for variant in VARIANTS:
-                result, rows[variant.label] = fly_variant(scenario, variant, plant)
-                if scenario == "cobra" and variant.is_default:
+                rows[variant.label], result = flights[plant_name, scenario, variant.label].result()
+                if result is not None:
                     figures.cobra[plant_name][variant.law] = result
-        figures.margins[plant_name] = {
-            law: _margin(law, plant, plan.margin_stop, plan.margin_step) for law in LAW_NAMES
-        }
+        figures.margins[plant_name] = {law: _margin(sweeps[plant_name, law].result()) for law in LAW_NAMES}
+    before_campaigns()
+    for plant_name, plant in STUDY_PLANTS.items():
         figures.monte_carlo[plant_name] = {
             law: run_campaign(
-                MONTE_CARLO_SCENARIO, law, plan.monte_carlo_runs, plan.seed, executor, plant=plant
+                MONTE_CARLO_SCENARIO, law, plan.monte_carlo_runs, plan.seed, executor, plant=plant, memo=memo
             ).to_dict()
             for law in LAW_NAMES
         }
@@ -343,11 +382,17 @@ def _cobra_figure(results: dict[str, RunResult], out: Path, plant: str) -> str:
 
 
 def write_section(
-    out: Path, plan: StudyPlan, executor: Executor, progress: Callable[[str], None] = lambda _: None
+    out: Path,
+    plan: StudyPlan,
+    executor: Executor,
+    progress: Callable[[str], None] = lambda _: None,
+    draw: Callable[[Callable[[], str]], str] = lambda plot: plot(),
+    **shared,
 ) -> tuple[str, str, dict]:
-    """Fly the study and return (title, Markdown body, figures for --json); the Cobra figures go to `out`."""
+    """Fly the study and return (title, Markdown body, figures for --json); the Cobra figures go to `out`.
+    `draw` runs each plot (reproduce serialises its threads' pyplot with it); `shared`: fly_study's keywords."""
     tuning, tuning_documents = _tuning_lines()
-    figures = fly_study(plan, executor, progress)
+    figures = fly_study(plan, executor, progress, **shared)
     claims, verdicts = claims_table(figures)
     tables = []
     for plant in STUDY_PLANTS:
@@ -356,7 +401,9 @@ def write_section(
             tables.append(
                 f"**{scenario}, {plant} plant** (RMSE: {metric})\n\n{flight_table(figures.flights[plant][scenario])}"
             )
-    pictures = "\n\n".join(_cobra_figure(figures.cobra[plant], out, plant) for plant in STUDY_PLANTS)
+    pictures = "\n\n".join(
+        draw(lambda plant=plant: _cobra_figure(figures.cobra[plant], out, plant)) for plant in STUDY_PLANTS
+    )
     body = f"""
 Section 6 reasons about ADRC and SMC without flying them, and names INDI and IBKS as relatives. Here every law
 of `CTRL_LAW` flies the same airframe, scenarios, plants, sensors and seeds (`docs/control-laws.md` gives each

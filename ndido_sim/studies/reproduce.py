@@ -16,9 +16,10 @@ import math
 import platform
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from ndido_sim.errors import UsageError
 from ndido_sim.plant_options import DESIGN_PLANT, TRUTH_PLANT, PlantChoice
 from ndido_sim.run import T_P, T_Q, T_TIME, RunResult, metrics, run_scenario
 from ndido_sim.studies import trajectory_campaign
+from ndido_sim.studies.montecarlo.campaign import CampaignMemo
 from sitl_plant.plant_model import file_truth
 
 LAWS = ("ndi", "ndi-do", "indi")  # the laws the paper compares (its studies; the law table may hold more)
@@ -141,10 +143,20 @@ def _fly_both(name: str, laws=LAWS, **options) -> dict[str, dict[str, RunResult]
     return {label: _fly(name, laws, plant, **options) for label, plant in PLANTS.items()}
 
 
+# pyplot keeps one state per process: reproduce's threads (reproduce()) draw their figures one at a time.
+PLOT_LOCK = threading.Lock()
+
+
+def _drawn(plot: Callable[[], str]) -> str:
+    with PLOT_LOCK:
+        return plot()
+
+
 def _figure(results: dict[str, RunResult], out: Path, filename: str, title: str) -> str:
     from ndido_sim.plots import plot_runs
 
-    plot_runs(list(results.values()), out / filename, title=title)
+    with PLOT_LOCK:
+        plot_runs(list(results.values()), out / filename, title=title)
     return f"![{title}]({filename})"
 
 
@@ -376,24 +388,33 @@ model yaw into the support's stops: 68.4% (NDI) and 84.8% (NDI-DO) of 500 runs f
 # --- sweeps -----------------------------------------------------------------------------------------------
 
 
-def aero_moment_section(report: Report, settings: Settings) -> None:
-    from ndido_sim.studies.sweeps import aero_moment_sweep, paper_line
+SWEEP_KINDS = ("paper", "extended")  # the aero-moment section's two sweeps: the paper's range, and beyond it
+
+
+def aero_moment_sweeps(settings: Settings, executor: Executor) -> dict[tuple[str, str, str], Future]:
+    """The aero-moment section's sweeps, {(plant, law, kind): future}, each a task of its own on `executor` (one
+    task of all eight was the report's longest)."""
+    from ndido_sim.studies.sweeps import aero_moment_sweep
+
+    ranges = {
+        "paper": (settings.aero_stop, settings.aero_step),
+        "extended": (settings.extended_stop, settings.extended_step),
+    }
+    return {
+        (plant, law, kind): executor.submit(aero_moment_sweep, "cobra", law, 0.0, stop, step, plant=choice)
+        for kind, (stop, step) in ranges.items()
+        for plant, choice in PLANTS.items()
+        for law in ("ndi", "ndi-do")
+    }
+
+
+def aero_moment_section(report: Report, settings: Settings, futures: dict[tuple[str, str, str], Future]) -> None:
+    from ndido_sim.studies.sweeps import paper_line
 
     laws = ("ndi", "ndi-do")
-    sweeps = {
-        plant: {
-            law: aero_moment_sweep("cobra", law, 0.0, settings.aero_stop, settings.aero_step, plant=choice)
-            for law in laws
-        }
-        for plant, choice in PLANTS.items()
-    }
-    extended = {
-        plant: {
-            law: aero_moment_sweep("cobra", law, 0.0, settings.extended_stop, settings.extended_step, plant=choice)
-            for law in laws
-        }
-        for plant, choice in PLANTS.items()
-    }
+    sweeps, extended = (
+        {plant: {law: futures[plant, law, kind].result() for law in laws} for plant in PLANTS} for kind in SWEEP_KINDS
+    )
     report.figures["aero_moment"] = sweeps
     report.figures["aero_moment_extended"] = extended
     rows = "\n".join(
@@ -477,10 +498,12 @@ def _failure_cell(summary: dict | None) -> str:
     return f"{100 * summary['failure_rate']:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}%, {summary['runs']} runs)"
 
 
-def _campaign(scenario: str, law: str, runs: int, seed: int, executor: Executor, plant: PlantChoice) -> dict:
+def _campaign(
+    scenario: str, law: str, runs: int, seed: int, executor: Executor, plant: PlantChoice, memo: CampaignMemo | None
+) -> dict:
     from ndido_sim.studies.montecarlo import run_campaign
 
-    return run_campaign(scenario, law, runs, seed, executor, None, False, False, plant=plant).to_dict()
+    return run_campaign(scenario, law, runs, seed, executor, None, False, False, plant=plant, memo=memo).to_dict()
 
 
 def _with_executor(executor: Executor | None, work: Callable[[Executor], None]) -> None:
@@ -495,7 +518,9 @@ def _with_executor(executor: Executor | None, work: Callable[[Executor], None]) 
             executor.shutdown()
 
 
-def attribution_section(report: Report, settings: Settings, executor: Executor | None) -> None:
+def attribution_section(
+    report: Report, settings: Settings, executor: Executor | None, memo: CampaignMemo | None = None
+) -> None:
     """Each truth effect alone on the design plant: the Cobra and the pre-test pulse (one flight each) and the
     tunnel pulse (a campaign)."""
     cobra, pretest = load_scenario("cobra"), load_scenario("rig-aoa-pulse")
@@ -523,7 +548,9 @@ def attribution_section(report: Report, settings: Settings, executor: Executor |
                     for law in ("ndi", "ndi-do")
                 }
                 row["tunnel"] = {
-                    law: _campaign("tunnel-aoa-pulse", law, settings.attribution_runs, settings.seed, pool, choice)
+                    law: _campaign(
+                        "tunnel-aoa-pulse", law, settings.attribution_runs, settings.seed, pool, choice, memo
+                    )
                     for law in ("ndi", "ndi-do")
                 }
             figures[label] = row
@@ -582,14 +609,16 @@ that it does not have (the full-scale vehicle has no servo model beyond the desi
 # --- Monte Carlo ----------------------------------------------------------------------------------------------
 
 
-def monte_carlo_section(report: Report, settings: Settings, executor: Executor | None) -> dict[str, dict]:
+def monte_carlo_section(
+    report: Report, settings: Settings, executor: Executor | None, memo: CampaignMemo | None = None
+) -> dict[str, dict]:
     summaries: dict[str, dict] = {}
 
     def work(pool: Executor) -> None:
         for scenario in MONTE_CARLO_SCENARIOS:
             for law in ("ndi", "ndi-do"):
                 summaries[f"{scenario}/{law}"] = _campaign(
-                    scenario, law, settings.monte_carlo_runs, settings.seed, pool, TRUTH_PLANT
+                    scenario, law, settings.monte_carlo_runs, settings.seed, pool, TRUTH_PLANT, memo
                 )
 
     _with_executor(executor, work)
@@ -630,9 +659,11 @@ check (the max-beta column).
 # --- Beyond the paper: trajectory steps and upsets (issue 16) ------------------------------------------------
 
 
-def trajectory_section(report: Report, settings: Settings) -> None:
-    steps = trajectory_campaign.trajectory_steps(progress=False, start_speeds=settings.trajectory_start_speeds)
-    upsets = trajectory_campaign.upsets(runs=settings.upset_runs, seed=0, progress=False)
+def trajectory_section(report: Report, settings: Settings, executor: Executor | None = None) -> None:
+    steps = trajectory_campaign.trajectory_steps(
+        progress=False, start_speeds=settings.trajectory_start_speeds, executor=executor
+    )
+    upsets = trajectory_campaign.upsets(runs=settings.upset_runs, seed=0, progress=False, executor=executor)
     report.figures["trajectory_steps"] = {law: s for law, s in steps["laws"].items()}
     report.figures["upsets"] = {law: s for law, s in upsets["laws"].items()}
     report.add(
@@ -643,14 +674,16 @@ def trajectory_section(report: Report, settings: Settings) -> None:
 # --- Beyond the paper: seven laws ------------------------------------------------------------------------------
 
 
-def seven_laws_section(report: Report, out: Path, settings: Settings, executor: Executor | None) -> None:
+def seven_laws_section(report: Report, out: Path, settings: Settings, executor: Executor | None, **shared) -> None:
+    """`shared`: law_study.fly_study's keywords (reproduce's sweeps and campaigns it need not fly again) and
+    write_section's `draw`."""
     from ndido_sim.studies import law_study
 
     def work(pool: Executor) -> None:
         plan = law_study.StudyPlan(
             settings.extended_stop, settings.extended_step, settings.law_monte_carlo_runs, settings.seed
         )
-        title, body, figures = law_study.write_section(out, plan, pool)
+        title, body, figures = law_study.write_section(out, plan, pool, **shared)
         report.figures["seven_laws"] = figures
         report.add(title, body)
 
@@ -715,16 +748,16 @@ holds on each. Nothing in either plant, the gains or the metrics is tuned to mat
 """
 
 
-# The sections that fly in one process, by name: reproduce runs each as one task of the pool, beside the campaigns'
-# chunks, so that both cores work throughout (in turn, one after the other, they left a core idle for minutes).
+# The sections that fly in one process, by name: reproduce runs each as one task of the pool, beside the other
+# sections' tasks, so that both cores work throughout (in turn, one after the other, they left a core idle for
+# minutes). The sections of many flights (the sweeps, the trajectory steps and upsets, the campaigns, the seven
+# laws) are not among them: their flights are tasks of their own.
 SERIAL_SECTIONS: dict[str, Callable[[Report, Path, Settings], None]] = {
     "departure criteria": departure_section,
     "Cobra": lambda report, out, settings: cobra_section(report, out),
     "Split-S": lambda report, out, settings: split_s_section(report, out),
     "pre-test rig pulse": lambda report, out, settings: pretest_section(report, out),
-    "aero-moment sweeps": lambda report, out, settings: aero_moment_section(report, settings),
     "Table 3 sweeps": lambda report, out, settings: table_3_section(report, settings),
-    "trajectory steps and upsets": lambda report, out, settings: trajectory_section(report, settings),
 }
 # Every section in the report's order (the Monte Carlo's is moved before the seven laws' when written).
 SECTION_ORDER = (
@@ -761,16 +794,22 @@ def serial_section(name: str, out: Path, settings: Settings) -> tuple[Report, fl
 def reproduce(out: Path, quick: bool = False, executor: Executor | None = None) -> Report:
     """Fly everything and write out/README.md with its figures; returns the report.
 
-    One pool for the whole report (one start-up, not one per study). On a local process pool the single-process
-    sections are its first tasks, the campaigns' chunks queue behind them, and this process flies the tunnel
-    section meanwhile; on another executor they run here first, one after the other. Each section's wall time is
-    printed as it completes (where the minutes go)."""
+    One pool for the whole report (one start-up, not one per study), and nothing flown twice: the seven laws'
+    margins of NDI and NDI-DO are the aero-moment section's extended sweeps, and a campaign's runs that another
+    section flew come from the CampaignMemo. The largest tasks are submitted first (each sweep, then the
+    single-process sections), then three threads of this process feed the pool as they go: the Monte Carlo,
+    the tunnel test and the attribution; the trajectory steps and upsets; the seven laws (whose campaigns wait
+    for the Monte Carlo's, whose runs they share). So the pool's queue is never empty until the end. On another
+    executor than a local process pool the single-process sections run here first (their figures go to this
+    machine's `out`). Each section's wall time is printed as it completes (where the minutes go)."""
     from ndido_sim.studies.executors import make_executor
 
     settings = Settings.make(quick)
     out.mkdir(parents=True, exist_ok=True)
     done: dict[str, Report] = {}
     campaigns: dict[str, dict] = {}
+    memo = CampaignMemo()
+    monte_carlo_done = threading.Event()
     start = time.perf_counter()
 
     def progress(name: str, seconds: float) -> None:
@@ -786,11 +825,28 @@ def reproduce(out: Path, quick: bool = False, executor: Executor | None = None) 
         if not task.cancelled() and task.exception() is None:
             progress(tasks[task], task.result()[1])
 
+    def monte_carlo(report: Report) -> None:
+        try:
+            campaigns.update(monte_carlo_section(report, settings, pool, memo))
+        finally:
+            monte_carlo_done.set()  # the seven laws' campaigns wait for these runs (or for the error)
+
+    def campaigns_and_tunnel() -> None:
+        in_process("Monte Carlo", monte_carlo)
+        in_process("tunnel test", lambda r: tunnel_section(r, out, campaigns))
+        in_process("attribution", lambda r: attribution_section(r, settings, pool, memo))
+
+    def seven_laws() -> None:
+        margins = {(plant, law): sweeps[plant, law, "extended"] for plant in PLANTS for law in ("ndi", "ndi-do")}
+        shared = {"sweeps": margins, "memo": memo, "before_campaigns": monte_carlo_done.wait, "draw": _drawn}
+        in_process("seven laws", lambda r: seven_laws_section(r, out, settings, pool, **shared))
+
     own = executor is None
     if own:
         warm_numba_cache()
     pool = executor or make_executor("local", None)
     try:
+        sweeps = aero_moment_sweeps(settings, pool)
         # Only a local process pool: its workers write the figures into this machine's `out`, and each has a
         # matplotlib of its own (threads would share pyplot's state; a Dask worker may have another disk).
         if not isinstance(pool, ProcessPoolExecutor):
@@ -799,10 +855,17 @@ def reproduce(out: Path, quick: bool = False, executor: Executor | None = None) 
         tasks = {pool.submit(serial_section, name, out, settings): name for name in SERIAL_SECTIONS if name not in done}
         for task in tasks:
             task.add_done_callback(on_done)
-        in_process("Monte Carlo", lambda r: campaigns.update(monte_carlo_section(r, settings, pool)))
-        in_process("tunnel test", lambda r: tunnel_section(r, out, campaigns))
-        in_process("attribution", lambda r: attribution_section(r, settings, pool))
-        in_process("seven laws", lambda r: seven_laws_section(r, out, settings, pool))
+        with ThreadPoolExecutor(max_workers=3, thread_name_prefix="reproduce") as threads:
+            feeders = [
+                threads.submit(campaigns_and_tunnel),
+                threads.submit(
+                    in_process, "trajectory steps and upsets", lambda r: trajectory_section(r, settings, pool)
+                ),
+                threads.submit(seven_laws),
+            ]
+            in_process("aero-moment sweeps", lambda r: aero_moment_section(r, settings, sweeps))
+            for feeder in feeders:
+                feeder.result()
         for task, name in tasks.items():
             done[name] = task.result()[0]
     finally:
@@ -812,8 +875,8 @@ def reproduce(out: Path, quick: bool = False, executor: Executor | None = None) 
     for name in SECTION_ORDER:
         report.sections.extend(done[name].sections)
         report.figures.update(done[name].figures)
-    monte_carlo = report.sections.pop(4)  # flown early for the tunnel section's rates, printed last
-    report.sections.insert(len(report.sections) - 1, monte_carlo)  # the seven laws close the report
+    monte_carlo_section_text = report.sections.pop(4)  # flown early for the tunnel section's rates, printed last
+    report.sections.insert(len(report.sections) - 1, monte_carlo_section_text)  # the seven laws close the report
     (out / "README.md").write_text(header(settings) + "\n" + "\n".join(report.sections))
     return report
 

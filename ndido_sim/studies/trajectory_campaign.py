@@ -25,6 +25,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import Executor
 from typing import Any
 
 import numpy as np
@@ -200,7 +201,23 @@ def _step_point(law: str, speed: float, step: tuple[float, float, float], plant:
     }
 
 
-def _flights(tasks: list[tuple], fly: Callable[..., dict], progress: bool, desc: str) -> list[dict]:
+FLIGHTS_PER_TASK = 8  # flights per executor task: ~0.5 s of work, so a task's pickling and IPC are noise
+
+
+def _fly_tasks(fly: Callable[..., dict], tasks: list[tuple]) -> list[dict]:
+    """Several flights in one executor task (a module-level function: a process pool pickles it by name)."""
+    return [fly(*task) for task in tasks]
+
+
+def _flights(
+    tasks: list[tuple], fly: Callable[..., dict], progress: bool, desc: str, executor: Executor | None = None
+) -> list[dict]:
+    """Each task's flight, in the tasks' order: here, or on `executor` in chunks of FLIGHTS_PER_TASK (every flight
+    is independent and deterministic, so the points are the same either way)."""
+    if executor is not None:
+        chunks = [tasks[k : k + FLIGHTS_PER_TASK] for k in range(0, len(tasks), FLIGHTS_PER_TASK)]
+        futures = [executor.submit(_fly_tasks, fly, chunk) for chunk in chunks]
+        return [point for future in futures for point in future.result()]
     bar = tqdm(tasks, desc=desc, unit="flight", file=sys.stderr, disable=not progress, leave=False)
     return [fly(*task) for task in bar]
 
@@ -248,13 +265,15 @@ def trajectory_steps(
     plant: PlantChoice = TRUTH_PLANT,
     progress: bool = True,
     start_speeds: Iterable[float] = START_SPEEDS_M_S,
+    executor: Executor | None = None,
 ) -> dict[str, Any]:
-    """Fly the grid of trajectory steps under each law; the document `sweep trajectory-steps --json` prints."""
+    """Fly the grid of trajectory steps under each law (on `executor` if given); the document `sweep
+    trajectory-steps --json` prints."""
     laws = _check_laws(laws)
     steps = list(itertools.product(SPEED_STEPS_M_S, GAMMA_STEPS_DEG, COURSE_STEPS_DEG))
     tasks = [(law, speed, step, plant) for law in laws for speed in start_speeds for step in steps]
     start = time.perf_counter()
-    points = _flights(tasks, _step_point, progress, "trajectory steps")
+    points = _flights(tasks, _step_point, progress, "trajectory steps", executor)
     nz_limit = ParameterSet().get("ENV_NZ_MAX")
     return {
         "sweep": "trajectory-steps",
@@ -341,8 +360,10 @@ def upsets(
     seed: int = 0,
     plant: PlantChoice = TRUTH_PLANT,
     progress: bool = True,
+    executor: Executor | None = None,
 ) -> dict[str, Any]:
-    """Fly `runs` random upsets in the recover mode under each law; the document `sweep upsets --json` prints."""
+    """Fly `runs` random upsets in the recover mode under each law (on `executor` if given); the document `sweep
+    upsets --json` prints."""
     laws = _check_laws(laws)
     if not 1 <= runs <= 100_000:
         raise UsageError(f"--runs {runs}: give 1..100000 runs")
@@ -351,7 +372,7 @@ def upsets(
     draws = draw_upsets(runs, seed)
     tasks = [(law, k, draw, plant) for law in laws for k, draw in enumerate(draws)]
     start = time.perf_counter()
-    points = _flights(tasks, _upset_point, progress, "upsets")
+    points = _flights(tasks, _upset_point, progress, "upsets", executor)
     return {
         "sweep": "upsets",
         "plant": plant.to_json(),

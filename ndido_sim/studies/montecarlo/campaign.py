@@ -39,6 +39,25 @@ class CampaignInterrupted(KeyboardInterrupt):
         self.summary = summary
 
 
+class CampaignMemo:
+    """The records of the runs flown so far, by campaign (scenario, law, seed, plant, lateral) and run index.
+
+    Run ``i`` of a campaign draws from its own stream (draws.py), whatever the campaign's size, so its record is
+    the same in any campaign of that key: a report that flies the first 200 runs of a 500-run campaign again
+    (``ndido-sim reproduce``'s seven laws, its attribution) reads them here instead. A record's ``wall_time_s`` is
+    that of the flight that made it; nothing a summary reports depends on it."""
+
+    def __init__(self) -> None:
+        self._records: dict[tuple, dict[int, dict[str, Any]]] = {}
+
+    def records(self, key: tuple, runs: int) -> dict[int, dict[str, Any]]:
+        """The remembered records of runs 0..runs-1 of campaign `key`."""
+        return {i: r for i, r in self._records.get(key, {}).items() if i < runs}
+
+    def remember(self, key: tuple, record: dict[str, Any]) -> None:
+        self._records.setdefault(key, {})[record["index"]] = record
+
+
 def _batches(indices: Sequence[int], size: int) -> Iterator[Sequence[int]]:
     return (indices[k : k + size] for k in range(0, len(indices), size))
 
@@ -72,6 +91,7 @@ def run_campaign(
     chunk_size: int | None = None,
     plant: PlantChoice = TRUTH_PLANT,
     lateral: LateralChoice | None = None,
+    memo: CampaignMemo | None = None,
 ) -> CampaignSummary:
     """Fly runs 0..runs-1 of campaign ``seed`` on ``executor`` and summarise them.
 
@@ -80,6 +100,8 @@ def run_campaign(
     the indices the file lacks, and refuses a file of another scenario, law or seed.
     ``plant``: the truth model (default) or the design model, as ``--plant``. ``lateral``: the
     lateral-directional tolerances drawn (None: default_lateral(plant), drawn on the truth plant only).
+    ``memo``: runs of this campaign already flown (CampaignMemo) are taken from it, not flown again, and those
+    flown here are added to it (the summary is the same either way; a campaign file gets them all).
     ``progress``: a tqdm bar on stderr (runs, failures, ETA). Ctrl-C cancels the
     pending runs and raises ``CampaignInterrupted`` with the summary of those done.
     A process pool of your own should start its workers with one BLAS thread each,
@@ -100,6 +122,12 @@ def run_campaign(
     elif resume:
         raise CampaignError("resuming needs the campaign file (--out)")
     done = {i: r for i, r in done.items() if i < runs}  # a longer earlier campaign: summarise the first `runs`
+    key = (scenario, law, seed, plant, lateral)
+    if memo is not None:
+        remembered = {i: r for i, r in memo.records(key, runs).items() if i not in done}
+        for record in remembered.values() if f is not None else ():
+            write_line(f, record)  # the file holds every run it summarises
+        done.update(remembered)
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1):
         raise CampaignError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     batches = _batches([i for i in range(runs) if i not in done], chunk_size or default_chunk_size(runs))
@@ -125,6 +153,8 @@ def run_campaign(
                 records = future.result()
                 for record in records:
                     done[record["index"]] = record
+                    if memo is not None:
+                        memo.remember(key, record)
                     failures += record["diverged"]
                     if f is not None:
                         write_line(f, record)
