@@ -31,12 +31,12 @@ def _gain() -> float:
 def _replay(sensors: np.ndarray, rig: bool = False) -> np.ndarray:
     """The estimate over recorded sensors (one row a period): (n, 2) alpha_hat, beta_hat."""
     state = np.zeros(air_data.N_AIR_STATE)
-    air_data.start_estimate(state, sensors[0], rig, G)
+    air_data.start_estimate(state, sensors[0], rig, G, 0.0)
     out = np.zeros((len(sensors), 2))
     out[0] = state[:2]
     gain = _gain()
     for k in range(1, len(sensors)):
-        out[k] = air_data.update_estimate(state, sensors[k], gain, DT, rig, G)
+        out[k] = air_data.update_estimate(state, sensors[k], gain, DT, rig, G, 0.0)
     return out
 
 

@@ -76,24 +76,39 @@ def filter_gain(omega_c, dt):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def start_estimate(state, sensors, rig, g):
-    """The estimate at the vane reading, with the kinematic rates there (initial_state)."""
-    alpha, beta = sensors[ms.S_ALPHA], sensors[ms.S_BETA]
+def vanes_at_cg(sensors, arm):
+    """(alpha, beta) (rad) of the vanes, beta moved to the CG. A vane `arm` m ahead of the CG on the x-axis sees
+    the local flow alpha - q arm / V, beta + r arm / V (the body rates' velocity there), so the CG's sideslip is
+    beta_v - r arm / V (the position correction of flight-test air data, Haering, NASA TM-104316, 1995).
+    Uncorrected, beta_v feeds r back into the sideslip loop with the gain Omega_beta arm / V, 0.25 at 75 m/s on
+    the full-scale: the yaw loop's phase margin at low speed. alpha is left as the vane reads it: the arm costs
+    the q loop under 0.3 deg, and the same correction, made from the gyro, cost it 4 deg (75 m/s, truth plant;
+    docs/control-laws.md, "Stability margins")."""
+    v = max(sensors[ms.S_AIRSPEED], 1.0)
+    return sensors[ms.S_ALPHA], sensors[ms.S_BETA] - sensors[ms.S_GYRO + 2] * arm / v
+
+
+@numba.njit(cache=True, error_model="numpy")
+def start_estimate(state, sensors, rig, g, arm):
+    """The estimate at the vane reading moved to the CG, with the kinematic rates there (initial_state)."""
+    alpha, beta = vanes_at_cg(sensors, arm)
     state[0], state[1] = alpha, beta
     state[2], state[3] = kinematic_rates(alpha, beta, sensors, rig, g)
 
 
 @numba.njit(cache=True, error_model="numpy")
-def update_estimate(state, sensors, gain, dt, rig, g):
+def update_estimate(state, sensors, gain, dt, rig, g, arm):
     """Advance the estimate by one sample (in place) and return (alpha_hat, beta_hat) (rad).
 
     Predict by the trapezoidal rule, the previous rates and the rates at the Euler-predicted angles with this
-    sample's inertial data; then correct toward the vanes by `gain` (filter_gain), the innovation wrapped."""
+    sample's inertial data; then correct toward the vanes, moved to the CG (vanes_at_cg, `arm` m ahead of it), by
+    `gain` (filter_gain), the innovation wrapped."""
     a0, b0, ad0, bd0 = state[0], state[1], state[2], state[3]
     ad1, bd1 = kinematic_rates(a0 + dt * ad0, b0 + dt * bd0, sensors, rig, g)
     alpha = a0 + 0.5 * dt * (ad0 + ad1)
     beta = b0 + 0.5 * dt * (bd0 + bd1)
-    alpha = wrap_angle(alpha + gain * wrap_angle(sensors[ms.S_ALPHA] - alpha))
-    beta = beta + gain * (sensors[ms.S_BETA] - beta)
+    alpha_v, beta_v = vanes_at_cg(sensors, arm)
+    alpha = wrap_angle(alpha + gain * wrap_angle(alpha_v - alpha))
+    beta = beta + gain * (beta_v - beta)
     state[0], state[1], state[2], state[3] = alpha, beta, ad1, bd1
     return alpha, beta

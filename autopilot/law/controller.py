@@ -188,7 +188,10 @@ def initial_state(surfaces, thrust, sensors, params, P, cstate):
     cstate[CS_SYNC_OMEGA_C : CS_SYNC_OMEGA_C + 3] = sensors[ms.S_GYRO : ms.S_GYRO + 3]
     # CS_ENGAGED = 0: the ESO's start needs the model's moment, which the first step computes.
     cstate[CS_PATH_FILT : CS_PATH_FILT + 2] = math.nan
-    air_data.start_estimate(cstate[CS_AIR : CS_AIR + air_data.N_AIR_STATE], sensors, P[af.P_RIG] > 0.5, P[af.P_GRAVITY])
+    arm = params[prm.ADC_VANE_ARM_MAC] * P[af.P_MAC]
+    air_data.start_estimate(
+        cstate[CS_AIR : CS_AIR + air_data.N_AIR_STATE], sensors, P[af.P_RIG] > 0.5, P[af.P_GRAVITY], arm
+    )
 
 
 def enter_mode(mode: int, cstate: np.ndarray) -> None:
@@ -332,9 +335,21 @@ def _adrc_demand(omega_c, omega, f_term, g_matrix, u_star, params, P, cstate, ra
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _adrc_predict(g_matrix, command, P, cstate, scratch):
-    """The ESO's time update with b = I^-1 G u of the command just allocated."""
-    _moment_of(g_matrix, command[:6], scratch)
+def _adrc_predict(g_matrix, command, params, P, cstate, scratch):
+    """The ESO's time update with b = I^-1 G u: u the command just allocated (ADRC_ESO_INPUT = command), or where
+    the onboard servo model puts the surfaces at the end of the coming period, u_hat + (1 - exp(-dt / tau))
+    (u - u_hat) (servo-model, the default): the surfaces' 20 rad/s lag, one Gao's rule assumes far above w_o, is
+    then in the model b0 u and not in the total disturbance (docs/control-laws.md, "adrc")."""
+    if int(params[prm.ADRC_ESO_INPUT]) == prm.ADRC_ESO_SERVO_MODEL:
+        servo, taus = cstate[CS_SERVO : CS_SERVO + 6], P[af.P_SURF_TAU : af.P_SURF_TAU + 6]
+        for k in range(3):
+            m = 0.0
+            for j in range(6):
+                blend = 1.0 - math.exp(-CONTROL_PERIOD_S / taus[j])
+                m += g_matrix[k, j] * (servo[j] + blend * (command[j] - servo[j]))
+            scratch[k] = m
+    else:
+        _moment_of(g_matrix, command[:6], scratch)
     b = inertia_solve(P[af.P_IXX], P[af.P_IYY], P[af.P_IZZ], P[af.P_IXZ], scratch[0], scratch[1], scratch[2])
     scratch[0], scratch[1], scratch[2] = b
     z1, z2 = cstate[CS_ESO_RATE : CS_ESO_RATE + 3], cstate[CS_ESO_TOTAL : CS_ESO_TOTAL + 3]
@@ -456,6 +471,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
         dt,
         rig,
         P[af.P_GRAVITY],
+        params[prm.ADC_VANE_ARM_MAC] * P[af.P_MAC],
     )
     speed = max(sensors[ms.S_AIRSPEED], 1.0)
     rho = density(sensors[ms.S_ALTITUDE])
@@ -701,7 +717,7 @@ def controller_step(mode, setpoint, sensors, cstate, params, P, tables, work, co
         applied = _observed_surfaces(command, u_star, limits, params, P, cstate)
         observer_update(cstate[CS_Z : CS_Z + 3], gains, i_omega, f_term, g_matrix, applied, u_star, dt)
     elif law == prm.LAW_ADRC:
-        _adrc_predict(g_matrix, command, P, cstate, law_vec)
+        _adrc_predict(g_matrix, command, params, P, cstate, law_vec)
     cstate[CS_ENGAGED] = 1.0
     cstate[CS_U_STAR : CS_U_STAR + 6] = command[:6]
     command[6] = min(max(thrust_c, P[af.P_THRUST_MIN]), P[af.P_THRUST_MAX])

@@ -81,6 +81,7 @@ LAW_NDI, LAW_NDI_DO, LAW_INDI, LAW_ADRC, LAW_SMC, LAW_IBKS, LAW_INDI_SYNC = (
 )
 SMC_SUPER_TWISTING = TABLE[INDEX["SMC_VARIANT"]].values.index("super-twisting")
 NDO_SERVO_MODEL = TABLE[INDEX["NDO_INCREMENT"]].values.index("servo-model")
+ADRC_ESO_SERVO_MODEL = TABLE[INDEX["ADRC_ESO_INPUT"]].values.index("servo-model")
 # Parameters that change which law, or which form of it, flies: a change restarts the law's observer,
 # compensator and filter states (the SITL's on_param_change), as a new law does.
 LAW_STRUCTURE_PARAMS = ("CTRL_LAW", "SMC_VARIANT")
