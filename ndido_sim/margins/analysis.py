@@ -337,6 +337,17 @@ def margins_of_response(response: np.ndarray, omega: np.ndarray) -> Margins:
     return Margins(gain_up, w_up, gain_down, w_down, phase, w_p, delay)
 
 
+def crossing_phase_margins(response: np.ndarray, omega: np.ndarray) -> list[tuple[float, float]]:
+    """(|PM| deg, w rad/s) at every gain crossing of a loop's frequency response: a loop broken at an inner signal
+    with its outer loops closed can cross |L| = 1 more than once (the yaw rate's sideslip crossing near 2 rad/s
+    and its rate loop's near 14)."""
+    import control
+
+    frd = control.FrequencyResponseData(response, omega, smooth=True)
+    _, pm_deg, _, _, wc, _ = control.stability_margins(frd, returnall=True)
+    return [(float(abs(p)), float(w)) for p, w in zip(np.atleast_1d(pm_deg), np.atleast_1d(wc), strict=True)]
+
+
 def unstable_count(a: np.ndarray) -> int:
     """Eigenvalues outside the unit circle (by more than the Jacobian's numerical noise)."""
     return int(np.sum(np.abs(np.linalg.eigvals(a)) > 1.0 + 1e-6))
@@ -393,6 +404,13 @@ def loop_margins(loop: SampledLoop, a: np.ndarray, channel: str, omega: np.ndarr
     a_open, b_r, c_r = broken_loop(a, b, c)
     m = margins_of_response(loop_frequency_response(a_open, b_r, c_r, omega), omega)
     return m, gain_margin_check(a_open, b_r, c_r, m)
+
+
+def loop_response(loop: SampledLoop, a: np.ndarray, channel: str, omega: np.ndarray | None = None) -> np.ndarray:
+    """L(e^{j w dt}) of the loop broken at `channel` on `omega` (default frequency_grid), A the closed loop's."""
+    omega = frequency_grid() if omega is None else omega
+    a_open, b_r, c_r = broken_loop(a, *channel_vectors(loop, channel))
+    return loop_frequency_response(a_open, b_r, c_r, omega)
 
 
 def condition_margins(
