@@ -286,8 +286,9 @@ def test_the_vanes_at_the_cg_move_the_sideslip_by_the_yaw_rate():
 
 def test_the_servo_model_input_gives_adrc_its_rate_loop_phase_back():
     # adrc's ESO predicting from the command counts the 20.2 rad/s servo's lag, below w_o = 30, in the total
-    # disturbance: p 3.4 deg at 120 m/s, truth plant, w_o 30. Predicting from the servo model: 24.8 deg.
-    servo = _phase_margin(120.0, "adrc", "truth", "p", ADRC_W_O=30.0)
-    command = _phase_margin(120.0, "adrc", "truth", "p", ADRC_W_O=30.0, ADRC_ESO_INPUT=0)
+    # disturbance: p 3.4 deg at 120 m/s, truth plant, w_o 30 (the default 20: under 10). From the servo model: 24.8
+    # deg at 30, 24.2 at 20; the option (ADRC_ESO_INPUT), not the default (docs/control-laws.md, "adrc").
+    servo = _phase_margin(120.0, "adrc", "truth", "p", ADRC_ESO_INPUT=1)
+    command = _phase_margin(120.0, "adrc", "truth", "p")
     assert command < 10.0
     assert servo > command + 15.0

@@ -336,10 +336,10 @@ def _adrc_demand(omega_c, omega, f_term, g_matrix, u_star, params, P, cstate, ra
 
 @numba.njit(cache=True, error_model="numpy")
 def _adrc_predict(g_matrix, command, params, P, cstate, scratch):
-    """The ESO's time update with b = I^-1 G u: u the command just allocated (ADRC_ESO_INPUT = command), or where
-    the onboard servo model puts the surfaces at the end of the coming period, u_hat + (1 - exp(-dt / tau))
-    (u - u_hat) (servo-model, the default): the surfaces' 20 rad/s lag, one Gao's rule assumes far above w_o, is
-    then in the model b0 u and not in the total disturbance (docs/control-laws.md, "adrc")."""
+    """The ESO's time update with b = I^-1 G u: u the command just allocated (ADRC_ESO_INPUT = command, the
+    default), or where the onboard servo model puts the surfaces at the end of the coming period, u_hat +
+    (1 - exp(-dt / tau)) (u - u_hat) (servo-model): the surfaces' 20 rad/s lag, one Gao's rule assumes far above
+    w_o, is then in the model b0 u and not in the total disturbance (docs/control-laws.md, "adrc")."""
     if int(params[prm.ADRC_ESO_INPUT]) == prm.ADRC_ESO_SERVO_MODEL:
         servo, taus = cstate[CS_SERVO : CS_SERVO + 6], P[af.P_SURF_TAU : af.P_SURF_TAU + 6]
         for k in range(3):
