@@ -129,27 +129,12 @@ alpha_deg = 20.0
 """
 
 # Before the closed-loop limit (main at c4fef02, truth plant): ndi reached alpha 82 deg and ndi-do 67 deg with
-# beta 42-50 deg in this flight, the feedforward cut holding n at 4.0 g. With it, ndi-do holds alpha at 30 deg;
-# ndi still departs at 46 m/s (alpha 60 deg), where the surfaces saturate under q_c already cut nose-down; with the
-# nose-down priority it reaches 44 deg, still past the goal.
-NDI_DEPARTS_SLOW = pytest.mark.xfail(
-    strict=True, reason="ndi departs at 46 m/s with the surfaces saturated (docs/control-laws.md, Envelope protection)"
-)
-
-
-# The allocator's lateral priority (ALLOC_W_ROLL = ALLOC_W_YAW = 10 x ALLOC_W_PITCH) takes the elevons from the
-# nose-down as the speed bleeds: ndi-do overshoots to alpha 48 deg (unit weights: 26.6 deg). The nose-down priority
-# (ALLOC_PRIORITY = nose-down) does not cure it either: 52 deg, and ndi 44 deg, both past the 36 deg goal
-# (docs/control-laws.md, "Control allocation").
-LATERAL_PRIORITY_OVERSHOOTS = pytest.mark.xfail(
-    strict=True,
-    reason="the lateral priority starves the nose-down: alpha 48 deg (docs/control-laws.md, Control allocation)",
-)
-
-
-@pytest.mark.parametrize(
-    "law", [pytest.param("ndi", marks=NDI_DEPARTS_SLOW), pytest.param("ndi-do", marks=LATERAL_PRIORITY_OVERSHOOTS)]
-)
+# beta 42-50 deg in this flight, the feedforward cut holding n at 4.0 g. With it, ndi still departed at 46 m/s and
+# ndi-do overshot (both strict xfails: "the lateral priority starves the nose-down", docs/control-laws.md, Control
+# allocation). With the sideslip vane moved to the CG (ADC_VANE_ARM_MAC, docs/control-laws.md "Stability margins":
+# the 9.4 m arm had fed r into the sideslip loop) both hold: alpha after capture 49.2 -> 25.6 deg (ndi) and
+# 36.6 -> 25.9 deg (ndi-do), against the 36 deg goal.
+@pytest.mark.parametrize("law", ["ndi", "ndi-do"])
 def test_an_aero_angles_pull_held_as_the_speed_bleeds_stays_within_the_goal_as_measured(law):
     result = run_scenario(parse_scenario(AERO_ANGLES_PULL), law, plant="truth")
     assert not result.diverged, result.divergence_reason
