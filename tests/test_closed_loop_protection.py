@@ -128,6 +128,7 @@ start_s = 1.0
 alpha_deg = 20.0
 """
 
+
 # Before the closed-loop limit (main at c4fef02, truth plant): ndi reached alpha 82 deg and ndi-do 67 deg with
 # beta 42-50 deg in this flight, the feedforward cut holding n at 4.0 g. With it, ndi still departed at 46 m/s and
 # ndi-do overshot (both strict xfails: "the lateral priority starves the nose-down", docs/control-laws.md, Control
