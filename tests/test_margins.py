@@ -241,7 +241,7 @@ def _sideslip_crossing(crossings):
 @pytest.fixture(scope="module")
 def yaw_loop_at_75():
     return {
-        "corrected": _yaw_loop(75.0),
+        "corrected": _yaw_loop(75.0, ADC_VANE_ARM_MAC=0.93),
         "uncorrected": _yaw_loop(75.0, ADC_VANE_ARM_MAC=0.0),
         "no arm": _yaw_loop(75.0, truth_arm=False, ADC_VANE_ARM_MAC=0.0),
     }
