@@ -150,7 +150,9 @@ class TlogRecorder:
                 continue
             n = len(data) + _STAMP.size
             if self.max_bytes is not None and self.bytes_written + size + n > self.max_bytes:
-                self._write_parts(parts, size)  # the whole records before the cap stay
+                if not self._write_parts(parts, size):  # the whole records before the cap stay
+                    self.dropped += len(packets) - index  # the disk refused them first: stopped, said once
+                    return 0
                 self._stop(
                     f"{self.path}: the recording reached its cap (--max-log-mb {self.max_bytes / 1e6:g}) after "
                     f"{self.records} records; it stops here, the flight goes on"

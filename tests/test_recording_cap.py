@@ -123,6 +123,19 @@ def test_tlog_on_a_full_disk_ends_with_a_clear_error_and_the_link_goes_on(tmp_pa
     assert [m.time_usec for m in tlog_messages(path)] == list(range(7))
 
 
+def test_tlog_batch_refused_by_a_full_disk_as_it_reaches_its_cap_stops_once(tmp_path: Path) -> None:
+    """A batch whose records before the cap meet a full disk: one warning (the disk's, not also the cap's), none of
+    the batch counted written, all of it dropped."""
+    path = tmp_path / "full-at-cap.tlog"
+    warnings: list[str] = []
+    rec = TlogRecorder(path, max_bytes=3 * RECORD_BYTES, on_stop=warnings.append)
+    rec._file = FullDisk(rec._file, budget=RECORD_BYTES)  # the disk fills in the second record
+    assert rec.record_many([_packet(t) for t in range(5)]) == 0  # the cap at the fourth, the disk at the second
+    assert len(warnings) == 1 and "No space left on device" in warnings[0]
+    assert rec.records == 0 and rec.dropped == 5
+    rec.close()
+
+
 def test_tlog_flush_on_a_full_disk_stops_the_recording(tmp_path: Path) -> None:
     """A buffered write that fails only at the flush (where a full disk usually shows) ends the recording too."""
     path = tmp_path / "flush.tlog"
