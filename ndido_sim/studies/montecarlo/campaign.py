@@ -4,6 +4,7 @@ to the campaign file at once, Ctrl-C cancelling the pending runs and keeping the
 from __future__ import annotations
 
 import sys
+import threading
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from pathlib import Path
@@ -45,17 +46,22 @@ class CampaignMemo:
     Run ``i`` of a campaign draws from its own stream (draws.py), whatever the campaign's size, so its record is
     the same in any campaign of that key: a report that flies the first 200 runs of a 500-run campaign again
     (``ndido-sim reproduce``'s seven laws, its attribution) reads them here instead. A record's ``wall_time_s`` is
-    that of the flight that made it; nothing a summary reports depends on it."""
+    that of the flight that made it; nothing a summary reports depends on it. Safe across threads (reproduce's
+    feeder threads share one): reading a campaign's records while another thread adds to them would otherwise
+    raise "dictionary changed size during iteration"."""
 
     def __init__(self) -> None:
         self._records: dict[tuple, dict[int, dict[str, Any]]] = {}
+        self._lock = threading.Lock()
 
     def records(self, key: tuple, runs: int) -> dict[int, dict[str, Any]]:
         """The remembered records of runs 0..runs-1 of campaign `key`."""
-        return {i: r for i, r in self._records.get(key, {}).items() if i < runs}
+        with self._lock:
+            return {i: r for i, r in self._records.get(key, {}).items() if i < runs}
 
     def remember(self, key: tuple, record: dict[str, Any]) -> None:
-        self._records.setdefault(key, {})[record["index"]] = record
+        with self._lock:
+            self._records.setdefault(key, {})[record["index"]] = record
 
 
 def _batches(indices: Sequence[int], size: int) -> Iterator[Sequence[int]]:
