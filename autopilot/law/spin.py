@@ -26,7 +26,9 @@ a second is a transient the nose-down phase flies through).
 moment_balance states whether authority toward alpha = 0 exists at a spin state: the pitching moment the elevons
 give at full deflection that way (nose down erect; nose up, M > 0, inverted) against the inertial pitching moment of
 the rotation, from Euler's pitch equation Iyy q_dot = M + (Izz - Ixx) p r + Ixz (r^2 - p^2), whose inertial term has
-the sign of alpha in a spin about the velocity vector: pro-spin erect and inverted alike.
+the sign of alpha in a spin about the velocity vector: pro-spin erect and inverted alike. (That is the (Izz - Ixx)
+p r term's, odd in alpha; Ixz (r^2 - p^2) = -Ixz Omega^2 cos(2 alpha) is even and breaks the mirror, but both
+airframes' files give Ixz = 0.)
 """
 
 from __future__ import annotations
