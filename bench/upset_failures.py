@@ -106,16 +106,16 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.document) as f:
             document = json.load(f)
         points, plant = document["points"], document["plant"]
-    except (OSError, ValueError, KeyError) as error:
-        print(f"{args.document}: not a `sweep upsets --json` document ({error})", file=sys.stderr)
+        effects = plant.get("effects")
+        step_s = plant.get("step_ms", DEFAULT_STEP_S * 1e3) * 1e-3
+        choice = PlantChoice(plant["plant"], None if effects is None else frozenset(effects), step_s)
+        failures = [point for point in points if not point["recovered"]]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
+        # a missing key, or a "plant" or point that is not an object: the message, not a traceback
+        print(f"{args.document}: not a `sweep upsets --json` document ({error!r})", file=sys.stderr)
         return 2
-    effects = plant.get("effects")
-    step_s = plant.get("step_ms", DEFAULT_STEP_S * 1e3) * 1e-3
-    choice = PlantChoice(plant["plant"], None if effects is None else frozenset(effects), step_s)
     rows = []
-    for point in points:
-        if point["recovered"]:
-            continue
+    for point in failures:
         result = run_scenario(tc.upset_scenario(point["initial"]), point["law"], **choice.options())
         rows.append({"law": point["law"], "index": point["index"], "classified": classify(result)})
         if not args.markdown:
