@@ -43,7 +43,15 @@ def test_perturbed_tables_active_is_that_of_its_own_arrays(u):
 
 
 def test_reproduce_flies_every_section_once():
-    pool_sections = {"Monte Carlo", "tunnel test", "attribution", "seven laws"}
+    # The sections whose flights are tasks of their own, fed to the pool by reproduce's threads.
+    pool_sections = {
+        "Monte Carlo",
+        "tunnel test",
+        "aero-moment sweeps",
+        "attribution",
+        "trajectory steps and upsets",
+        "seven laws",
+    }
     assert set(reproduce.SERIAL_SECTIONS) | pool_sections == set(reproduce.SECTION_ORDER)
     assert not set(reproduce.SERIAL_SECTIONS) & pool_sections
     assert reproduce.SECTION_ORDER[4] == "Monte Carlo"  # reproduce() moves the fifth section before the last
