@@ -169,7 +169,8 @@ def fly(
         _follow(vehicle, record, progress)
         wall = time.monotonic() - started
         vehicle.wait_for(lambda m: False, TAIL_S)
-        reason = None if record.state == mavlink.NDIDO_MANEUVER_STATE_COMPLETED else _last_warning(vehicle, started)
+        completed = record.state == mavlink.NDIDO_MANEUVER_STATE_COMPLETED
+        reason = None if completed else why_not_completed(vehicle.warnings_since(started))
         return ManeuverOutcome(record, law, wall, reason)
     finally:
         vehicle.listeners.remove(record.take)
@@ -225,6 +226,9 @@ def _advance(bar: tqdm, n: float) -> None:
 _BAR = "{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s sim [{elapsed}<{remaining}]"
 
 
-def _last_warning(vehicle: VehicleLink, since: float) -> str | None:
-    texts = vehicle.warnings_since(since)
-    return texts[-1] if texts else None
+def why_not_completed(warnings: list[str]) -> str | None:
+    """The reason a maneuver ended early, from the vehicle's warnings since it started: its own "maneuver NAME
+    aborted: ..." text, newest first (the HOLD it hands over to may warn after it, e.g. an envelope cut), else the
+    newest warning (a vehicle that gives no abort text)."""
+    aborts = [text for text in warnings if text.startswith("maneuver ") and " aborted" in text]
+    return (aborts or warnings or [None])[-1]

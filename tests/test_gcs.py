@@ -26,6 +26,7 @@ from test_sitl_end_to_end import STARTUP_TIMEOUT_S, Launcher  # the launcher har
 from tlog_reading import tlog_messages
 
 import mavlink_bridge  # noqa: F401
+from gcs.maneuver_flight import why_not_completed
 from mavlink_bridge.addresses import free_udp_port
 
 REPO = Path(__file__).resolve().parent.parent
@@ -347,3 +348,16 @@ def test_signed_vehicle_obeys_only_the_keyed_ground_station(tmp_path: Path) -> N
         assert json.loads(runner.run(*keyed, "status", "--json").stdout)["mode"] == "hold"
     finally:
         assert launcher.stop() == 0
+
+
+def test_a_maneuver_not_completed_is_reported_with_the_vehicles_abort_reason() -> None:
+    """The two-hour soak's one unfinished Cobra was aborted by a 106 ms plant stall, but reported as the envelope
+    cut HOLD warned of after it: the newest warning. The abort text is the reason; without one, the newest warning."""
+    soak = [
+        "maneuver cobra aborted: plant data lost",
+        "FAILSAFE: no plant data for 105.7 ms, trim held",
+        "envelope: command cut to the load-factor limit 4.0 g",
+    ]
+    assert why_not_completed(soak) == "maneuver cobra aborted: plant data lost"
+    assert why_not_completed(soak[1:]) == "envelope: command cut to the load-factor limit 4.0 g"
+    assert why_not_completed([]) is None
