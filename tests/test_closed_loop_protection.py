@@ -184,7 +184,10 @@ SPIN_EXIT_S = 60.0  # the spin is left (alpha within the limit, rotation stopped
 
 
 def spin_scenario(alpha_deg: float, rotation_deg_s: float) -> str:
-    """A steep spin: wings level in the vertical plane, rotating about the velocity vector at `rotation_deg_s`."""
+    """A steep spin in the vertical plane, rotating about the velocity vector at `rotation_deg_s`: erect (wings
+    level) for alpha > 0, inverted (on its back, roll 180 deg) for alpha < 0. Either way theta = gamma + |alpha|,
+    and at beta = 0 the rotation is p = Omega cos(alpha), r = Omega sin(alpha) (inverted, yaw and roll disagree,
+    the cue the FAA's and Stowell's procedures warn about)."""
     a = math.radians(alpha_deg)
     return f"""
 name = "spin"
@@ -195,7 +198,8 @@ duration_s = {SPIN_EXIT_S}
 speed_m_s = {SPIN_SPEED_M_S}
 altitude_m = {SPIN_ALTITUDE_M}
 alpha_deg = {alpha_deg}
-pitch_deg = {SPIN_GAMMA_DEG + alpha_deg}
+roll_deg = {180.0 if alpha_deg < 0.0 else 0.0}
+pitch_deg = {SPIN_GAMMA_DEG + abs(alpha_deg)}
 p_deg_s = {rotation_deg_s * math.cos(a)}
 r_deg_s = {rotation_deg_s * math.sin(a)}
 [[segment]]
@@ -204,15 +208,15 @@ start_s = 0.0
 
 
 def spin_left(truth: np.ndarray) -> bool:
-    """Whether alpha came within the limit with the rotation about the flight path below SPIN_RATE_RAD_S, and
-    stayed so for a second (the recovery's own sequence then takes over)."""
+    """Whether |alpha| came within the limit (the spin phases' own test, erect or inverted) with the rotation about
+    the flight path below SPIN_RATE_RAD_S, and stayed so for a second (the recovery's own sequence then takes over)."""
     alpha = truth[:, T_ALPHA]
     rotation = np.abs(truth[:, T_P] * np.cos(alpha) + truth[:, T_R] * np.sin(alpha))
-    out = (alpha <= ALPHA_MAX) & (rotation <= spin.SPIN_RATE_RAD_S)
+    out = (np.abs(alpha) <= ALPHA_MAX) & (rotation <= spin.SPIN_RATE_RAD_S)
     return bool(np.any(np.convolve(out, np.ones(100), mode="valid") >= 100))
 
 
-def _balance(alpha_deg: float, rotation_deg_s: float) -> dict:
+def spin_balance(alpha_deg: float, rotation_deg_s: float) -> dict:
     return spin.moment_balance(
         math.radians(alpha_deg),
         math.radians(rotation_deg_s),
@@ -246,7 +250,7 @@ def test_a_spin_is_left_or_declared_unrecoverable_by_the_moment_balance(alpha_de
     against the inertial pitching moment on the way down to ENV_ALPHA_MAX. The balance holds the rotation, which
     a real nose-down slows, so it is sufficient for authority, not necessary: a spin it declares unrecoverable
     may still be left, but one it calls recoverable must be."""
-    balance = _balance(alpha_deg, rotation_deg_s)
+    balance = spin_balance(alpha_deg, rotation_deg_s)
     parameters = ParameterSet({"ALLOC_PRIORITY": PRIORITIES.index(priority)})
     scenario = parse_scenario(spin_scenario(alpha_deg, rotation_deg_s))
     result = run_scenario(scenario, law, plant="truth", parameters=parameters)
@@ -262,6 +266,6 @@ def test_a_spin_is_left_or_declared_unrecoverable_by_the_moment_balance(alpha_de
 def test_the_moment_balance_loses_nose_down_authority_at_a_fast_enough_rotation():
     """(Izz - Ixx) p r grows with the square of the rotation; the elevons' nose-down moment does not: some rate
     outweighs it, and the balance must say so."""
-    slow, fast = _balance(70.0, 20.0), _balance(70.0, 90.0)
+    slow, fast = spin_balance(70.0, 20.0), spin_balance(70.0, 90.0)
     assert slow["nose_down_authority"] and not fast["nose_down_authority"]
     assert slow["net_n_m"] < 0.0 < fast["net_n_m"]

@@ -11,70 +11,19 @@ import math
 
 import numpy as np
 import pytest
+from test_closed_loop_protection import SPIN_EXIT_S, spin_balance, spin_left, spin_scenario
 
 from autopilot.law import interface, spin
 from autopilot.law.interface import TL_ENVELOPE, TL_THRUST_C
 from autopilot.law.parameters import ParameterSet
 from autopilot.scenario import parse_scenario
-from autopilot.tracking_metrics import T_ALPHA, T_P, T_R
-from flight_model.aero.aero_database import load_aero_database
 from flight_model.airframe import P_THRUST_MIN, load_airframe
-from flight_model.atmosphere import density
 from ndido_sim.run import run_scenario
 
 PARAMS = ParameterSet()
 PRIORITIES = PARAMS.spec("ALLOC_PRIORITY").values
 ALPHA_MAX = PARAMS.get("ENV_ALPHA_MAX")
-SPEED_M_S = 52.0  # issue 24's departure speed, as the erect spins of test_closed_loop_protection
-ALTITUDE_M = 5000.0
-GAMMA_DEG = -75.0
-EXIT_S = 60.0
 AIRFRAME = load_airframe("full-scale")
-
-
-def inverted_spin(alpha_deg: float, rotation_deg_s: float) -> str:
-    """An inverted steep spin: on its back (roll 180 deg), alpha < 0, rotating about the velocity vector.
-
-    On its back in the vertical plane theta = gamma - alpha; the rotation Omega about the velocity vector at
-    beta = 0 is p = Omega cos(alpha), r = Omega sin(alpha) (opposite signs: the inverted spin's yaw and roll
-    disagree, the cue the FAA's and Stowell's procedures warn about)."""
-    a = math.radians(alpha_deg)
-    return f"""
-name = "inverted-spin"
-vehicle = "full-scale"
-mode = "recover"
-duration_s = {EXIT_S}
-[initial]
-speed_m_s = {SPEED_M_S}
-altitude_m = {ALTITUDE_M}
-alpha_deg = {alpha_deg}
-roll_deg = 180.0
-pitch_deg = {GAMMA_DEG - alpha_deg}
-p_deg_s = {rotation_deg_s * math.cos(a)}
-r_deg_s = {rotation_deg_s * math.sin(a)}
-[[segment]]
-start_s = 0.0
-"""
-
-
-def left(truth: np.ndarray) -> bool:
-    """|alpha| within the limit with the rotation about the flight path below SPIN_RATE_RAD_S for a second."""
-    alpha = truth[:, T_ALPHA]
-    rotation = np.abs(truth[:, T_P] * np.cos(alpha) + truth[:, T_R] * np.sin(alpha))
-    out = (np.abs(alpha) <= ALPHA_MAX) & (rotation <= spin.SPIN_RATE_RAD_S)
-    return bool(np.any(np.convolve(out, np.ones(100), mode="valid") >= 100))
-
-
-def balance(alpha_deg: float, rotation_deg_s: float) -> dict:
-    return spin.moment_balance(
-        math.radians(alpha_deg),
-        math.radians(rotation_deg_s),
-        SPEED_M_S,
-        density(ALTITUDE_M),
-        AIRFRAME.parameters(),
-        load_aero_database().as_tuple(),
-        ALPHA_MAX,
-    )
 
 
 def test_an_inverted_spin_is_detected_from_its_sustained_rotation():
@@ -93,7 +42,7 @@ def test_an_inverted_spin_is_detected_from_its_sustained_rotation():
 def test_the_inverted_recovery_deflection_pitches_toward_alpha_zero():
     """Inverted, toward alpha = 0 is M > 0: the surfaces at their limits that way give a positive pitching moment,
     the erect ones a negative one, at the mirrored alpha."""
-    inverted, erect = balance(-60.0, 0.0), balance(60.0, 0.0)
+    inverted, erect = spin_balance(-60.0, 0.0), spin_balance(60.0, 0.0)
     assert inverted["pitching_moment_recovery_n_m"] > 0.0 > erect["pitching_moment_recovery_n_m"]
     assert inverted["worst_alpha_deg"] < -ALPHA_MAX * 180.0 / math.pi  # the path checked is on the inverted side
 
@@ -102,7 +51,7 @@ def test_the_inverted_recovery_deflection_pitches_toward_alpha_zero():
 def test_the_inverted_balance_mirrors_the_erect_one(rotation_deg_s):
     """The database is odd in alpha and (Izz - Ixx) Omega^2 sin(alpha) cos(alpha) is odd too: the authority against
     the spin is the same figure, so the rotation above which there is none is the same erect and inverted."""
-    inverted, erect = balance(-70.0, rotation_deg_s), balance(70.0, rotation_deg_s)
+    inverted, erect = spin_balance(-70.0, rotation_deg_s), spin_balance(70.0, rotation_deg_s)
     assert inverted["net_against_recovery_n_m"] == pytest.approx(erect["net_against_recovery_n_m"], rel=1e-6)
     assert inverted["inertial_pitching_moment_n_m"] < 0.0 < erect["inertial_pitching_moment_n_m"]
     assert inverted["nose_down_authority"] == erect["nose_down_authority"]
@@ -128,16 +77,18 @@ def test_an_inverted_spin_is_flown_by_the_spin_phases_and_left_or_declared_unrec
     law, priority, alpha_deg, rotation_deg_s
 ):
     """From an inverted spin the recover mode enters the spin phase (idle thrust, the alpha limit's bound toward
-    alpha = 0 flagged) and leaves the spin within EXIT_S, or the balance says it cannot (alpha -60 deg at 40 deg/s:
+    alpha = 0 flagged) and leaves the spin within SPIN_EXIT_S, or the balance says it cannot (alpha -60 deg at 40 deg/s:
     recoverable; -80 deg at 60 deg/s: not)."""
-    verdict = balance(alpha_deg, rotation_deg_s)
+    verdict = spin_balance(alpha_deg, rotation_deg_s)
     parameters = ParameterSet({"ALLOC_PRIORITY": PRIORITIES.index(priority)})
-    scenario = parse_scenario(inverted_spin(alpha_deg, rotation_deg_s))
+    scenario = parse_scenario(spin_scenario(alpha_deg, rotation_deg_s))
     result = run_scenario(scenario, law, plant="truth", parameters=parameters)
     # PHASE_SPIN's idle thrust, once the 1 s low-pass has the rotation past SPIN_RATE_RAD_S (0.3 s at 40 deg/s)
     assert np.any(result.telemetry[:200, TL_THRUST_C] == AIRFRAME.parameters()[P_THRUST_MIN])
     flags = np.bitwise_or.reduce(result.telemetry[:200, TL_ENVELOPE].astype(int))
     assert flags & interface.PROTECT_ALPHA  # q_c >= q_hold + bw (-alpha_max - alpha): the push toward alpha = 0
-    if left(result.truth):
+    if spin_left(result.truth):
         return
-    assert not verdict["nose_down_authority"], f"not left within {EXIT_S:g} s, the balance gives authority: {verdict}"
+    assert not verdict["nose_down_authority"], (
+        f"not left within {SPIN_EXIT_S:g} s, the balance gives authority: {verdict}"
+    )
